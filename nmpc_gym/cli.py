@@ -1,0 +1,68 @@
+"""The ``nmpc-gym`` command: demos, experiments, training and benchmarks.
+
+Each subcommand imports its module lazily, so ``nmpc-gym --help`` is instant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import runpy
+import sys
+from pathlib import Path
+
+__all__ = ["main"]
+
+
+def _demo(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.envs.demo import main as demo_main
+
+    demo_main(steps=args.steps)
+    return 0
+
+
+def _train(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.train.__main__ import main as train_main
+
+    return int(train_main(rest) or 0)
+
+
+def _bench(args: argparse.Namespace, rest: list[str]) -> int:
+    root = Path(__file__).resolve().parent.parent / "benchmarks"
+    script = root / f"{args.name}.py"
+    if not script.exists():
+        avail = sorted(p.stem for p in root.glob("*.py")) if root.exists() else []
+        print(
+            f"nmpc-gym bench: no benchmark {args.name!r} (looked in {root}); available: {avail}. "
+            "Benchmarks live in the source checkout's benchmarks/ folder.",
+            file=sys.stderr,
+        )
+        return 2
+    sys.argv = [str(script), *rest]
+    runpy.run_path(str(script), run_name="__main__")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``nmpc-gym`` console script."""
+    parser = argparse.ArgumentParser(prog="nmpc-gym", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="make each environment and print a few steps of its raw state")
+    p.add_argument("--steps", type=int, default=5)
+    p.set_defaults(func=_demo)
+
+    p = sub.add_parser("train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False)
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)")
+    p.add_argument("name")
+    p.set_defaults(func=_bench)
+
+    args, rest = parser.parse_known_args(argv)
+    if rest and args.command not in ("train", "bench"):
+        parser.error(f"unrecognized arguments: {' '.join(rest)}")
+    return int(args.func(args, rest) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

@@ -1,0 +1,9 @@
+"""Gymnasium environments simulating the thesis' robots with their raw dynamics."""
+
+from __future__ import annotations
+
+from nmpc_gym.envs.base import ModelEnv
+from nmpc_gym.envs.pendubot import PendubotEnv
+from nmpc_gym.envs.registration import ENV_IDS, register_envs
+
+__all__ = ["ENV_IDS", "ModelEnv", "PendubotEnv", "register_envs"]

@@ -1,0 +1,200 @@
+"""Common machinery of the robot models: one symbolic source, everything derived.
+
+Each robot writes its continuous-time dynamics ``xdot = f(x, u)`` exactly once,
+as a CasADi SX expression (:meth:`Model._build`). From that single expression
+this base class derives
+
+* ``f``: the named :class:`casadi.Function` ``(x, u) -> xdot``;
+* :meth:`Model.discretize`: the ERK4 map ``F(x, u)`` over one shooting interval
+  with ``steps`` sub-steps (thesis sec. 2.2.1, lines 580-645);
+* :meth:`Model.jacobians` / :meth:`Model.discrete_jacobians`: continuous and
+  discrete Jacobians, built symbolically once;
+* :meth:`Model.simulator`: a :class:`~nmpc_gym._casadi.BufferedFunction` of ``F``
+  for sub-microsecond calls from numpy (used by the environments).
+
+Nothing downstream (environments, NMPC, LQR, rollouts) writes the equations again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from functools import cached_property
+from typing import Any, ClassVar
+
+import casadi as ca
+import numpy as np
+
+from nmpc_gym._casadi import BufferedFunction
+
+__all__ = ["Model", "erk4"]
+
+
+def erk4(f: ca.Function, x: ca.SX, u: ca.SX, dt: float | ca.SX, steps: int = 1) -> ca.SX:
+    """Classic explicit Runge-Kutta 4 with ``steps`` equal sub-steps over ``dt``.
+
+    Args:
+        f: continuous dynamics ``(x, u) -> xdot``.
+        x: state expression at the start of the interval.
+        u: input, held constant over the interval (zero-order hold).
+        dt: interval length in seconds (number or symbol).
+        steps: number of equal sub-steps (>= 1).
+
+    Returns:
+        The state expression at the end of the interval.
+    """
+    if int(steps) != steps or steps < 1:
+        raise ValueError(f"erk4: steps must be a positive integer, got {steps!r}")
+    h = dt / steps
+    for _ in range(int(steps)):
+        k1 = f(x, u)
+        k2 = f(x + h / 2 * k1, u)
+        k3 = f(x + h / 2 * k2, u)
+        k4 = f(x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+class Model:
+    """Base class of a robot model with symbolic CasADi dynamics.
+
+    Subclasses set the class attributes and implement :meth:`_build`, returning the
+    state derivative as an SX expression of ``self.x`` and ``self.u``.
+
+    Attributes:
+        name: short identifier of the robot.
+        nx, nu: state and input dimensions.
+        state_names, input_names: labels (with units) of each component.
+        u_min, u_max: physical actuator limits (numpy, in the model's input units).
+        params: the frozen parameter dataclass the model was built from.
+        x, u: the CasADi SX symbols of state and input.
+        f_expl_expr: the SX expression of the continuous dynamics (acados naming).
+        f: ``casadi.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])``.
+    """
+
+    name: ClassVar[str] = "model"
+    nx: ClassVar[int]
+    nu: ClassVar[int]
+    state_names: ClassVar[tuple[str, ...]]
+    input_names: ClassVar[tuple[str, ...]]
+    params_cls: ClassVar[type]
+
+    def __init__(self, params: Any = None, **overrides: Any) -> None:
+        if params is None:
+            params = self.params_cls()
+        if not isinstance(params, self.params_cls):
+            raise TypeError(
+                f"{type(self).__name__}: params must be a {self.params_cls.__name__}, "
+                f"got {type(params).__name__}"
+            )
+        if overrides:
+            names = {f.name for f in dataclasses.fields(params)}
+            unknown = sorted(set(overrides) - names)
+            if unknown:
+                raise ValueError(
+                    f"{type(self).__name__}: unknown parameter(s) {unknown}; "
+                    f"known: {sorted(names)}"
+                )
+            params = dataclasses.replace(params, **overrides)
+        self.params = params
+        self.x = ca.SX.sym("x", self.nx)
+        self.u = ca.SX.sym("u", self.nu)
+        self.f_expl_expr = self._build(self.x, self.u)
+        self.f = ca.Function(
+            "f_" + self.name, [self.x, self.u], [self.f_expl_expr], ["x", "u"], ["xdot"]
+        )
+        self._F_cache: dict[tuple[float, int], ca.Function] = {}
+        self._sim_cache: dict[tuple[float, int], BufferedFunction] = {}
+
+    # -- to be provided by each robot ------------------------------------------------
+    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def u_min(self) -> np.ndarray:
+        """Lower actuator limit (numpy copy)."""
+        raise NotImplementedError
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper actuator limit (numpy copy)."""
+        raise NotImplementedError
+
+    # -- derived -----------------------------------------------------------------------
+    def discretize(self, dt: float, steps: int = 1) -> ca.Function:
+        """ERK4 discretisation ``F(x, u) -> x_next`` over ``dt`` with ``steps`` sub-steps.
+
+        Thesis sec. 2.2.1: one ERK4 integration per shooting interval. Cached per
+        ``(dt, steps)``.
+        """
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"{self.name}.discretize: dt must be positive and finite, got {dt}")
+        key = (dt, int(steps))
+        if key not in self._F_cache:
+            xn = erk4(self.f, self.x, self.u, dt, steps)
+            self._F_cache[key] = ca.Function(
+                f"F_{self.name}", [self.x, self.u], [xn], ["x", "u"], ["x_next"]
+            )
+        return self._F_cache[key]
+
+    def simulator(self, dt: float, steps: int = 1) -> BufferedFunction:
+        """A buffered (fast, numpy) evaluation of :meth:`discretize`; outputs are views."""
+        key = (float(dt), int(steps))
+        if key not in self._sim_cache:
+            self._sim_cache[key] = BufferedFunction(self.discretize(dt, steps))
+        return self._sim_cache[key]
+
+    @cached_property
+    def jacobians(self) -> ca.Function:
+        """``(x, u) -> (A, B)`` with ``A = df/dx``, ``B = df/du`` (continuous time)."""
+        A = ca.jacobian(self.f_expl_expr, self.x)
+        B = ca.jacobian(self.f_expl_expr, self.u)
+        return ca.Function(
+            f"jac_{self.name}", [self.x, self.u], [A, B], ["x", "u"], ["A", "B"]
+        )
+
+    def discrete_jacobians(self, dt: float, steps: int = 1) -> ca.Function:
+        """``(x, u) -> (x_next, A_d, B_d)``: ERK4 map and its exact sensitivities."""
+        F = self.discretize(dt, steps)
+        xn = F(self.x, self.u)
+        return ca.Function(
+            f"dF_{self.name}",
+            [self.x, self.u],
+            [xn, ca.jacobian(xn, self.x), ca.jacobian(xn, self.u)],
+            ["x", "u"],
+            ["x_next", "A", "B"],
+        )
+
+    def linearize(self, x: Sequence[float], u: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Continuous-time ``(A, B)`` at ``(x, u)`` as numpy arrays."""
+        A, B = self.jacobians(self.check_state(x), self.check_input(u))
+        return np.array(A), np.array(B)
+
+    def xdot(self, x: Sequence[float], u: Sequence[float]) -> np.ndarray:
+        """Evaluate ``f`` at one point (numpy in, numpy out; not for hot loops)."""
+        return np.array(self.f(self.check_state(x), self.check_input(u))).ravel()
+
+    def check_state(self, x: Any, what: str = "state") -> np.ndarray:
+        """Return ``x`` as a float array of shape ``(nx,)`` or raise ``ValueError``."""
+        return _check_vector(x, self.nx, f"{self.name} {what}")
+
+    def check_input(self, u: Any, what: str = "input") -> np.ndarray:
+        """Return ``u`` as a float array of shape ``(nu,)`` or raise ``ValueError``."""
+        return _check_vector(u, self.nu, f"{self.name} {what}")
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.params!r})"
+
+
+def _check_vector(v: Any, n: int, what: str) -> np.ndarray:
+    try:
+        arr = np.asarray(v, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: expected {n} numbers, got {v!r}") from exc
+    if arr.size != n or arr.ndim > 1 and arr.squeeze().ndim > 1:
+        raise ValueError(f"{what}: expected shape ({n},), got shape {arr.shape}")
+    arr = arr.reshape(n)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{what}: must be finite, got {arr.tolist()}")
+    return arr
