@@ -1,9 +1,10 @@
 """Shared machinery of the environments: a Gymnasium env around a ``Model``.
 
 :class:`ModelEnv` integrates the robot's raw dynamics with the model's own ERK4 map
-(``model.discretize(dt_sub, 1)`` applied ``substeps`` times, via a buffered CasADi
-call), saturates actions like a real actuator and nothing else, and offers the
-conventions every env of the package shares:
+``model.discretize(dt, substeps)`` (one buffered CasADi call per control period;
+bit-for-bit the same arithmetic as ``substeps`` calls of ``model.discretize(dt /
+substeps, 1)``, which ``tests/test_envs.py`` checks), saturates actions like a real
+actuator and nothing else, and offers the conventions every env of the package shares:
 
 * ``env.unwrapped.model`` (the nominal model, what a controller should use),
   ``env.unwrapped.plant`` (the simulated model: the nominal one unless model-plant
@@ -13,11 +14,16 @@ conventions every env of the package shares:
 * ``info["action_saturated"]`` / ``info["applied_action"]`` report the saturation;
 * seeded measurement noise on the observation (``obs_noise_std``) and seeded
   domain randomisation of the plant (``randomize``), both off by default.
+
+The step is written for speed (it is the inner loop of RL training): actions are
+checked and saturated on Python floats, the whole control period is one CasADi
+call into preallocated buffers, and no numpy reductions run on the hot path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -28,13 +34,15 @@ from nmpc_gym.models.base import Model
 
 __all__ = ["ModelEnv"]
 
+_isfinite = math.isfinite
+
 
 class ModelEnv(gym.Env):
     """Base class: a Gymnasium environment simulating a :class:`~nmpc_gym.models.Model`.
 
     Subclasses define the observation (:meth:`_get_obs`), the reward and termination
     (:meth:`_reward_and_done`), the initial-state distribution (:meth:`_sample_initial_state`)
-    and rendering.
+    and rendering (:meth:`_render_frame`, returning an ``HxWx3`` ``uint8`` image).
 
     Args:
         model: the nominal model (exposed as ``unwrapped.model``).
@@ -66,7 +74,9 @@ class ModelEnv(gym.Env):
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"{type(self).__name__}: dt must be positive, got {dt}")
         if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"{type(self).__name__}: substeps must be a positive integer, got {substeps}")
+            raise ValueError(
+                f"{type(self).__name__}: substeps must be a positive integer, got {substeps}"
+            )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"{type(self).__name__}: render_mode must be one of "
@@ -81,15 +91,27 @@ class ModelEnv(gym.Env):
             names = {f.name for f in dataclasses.fields(model.params)}
             unknown = sorted(set(randomize) - names)
             if unknown:
-                raise ValueError(f"{type(self).__name__}: cannot randomize unknown parameter(s) {unknown}")
+                raise ValueError(
+                    f"{type(self).__name__}: cannot randomize unknown parameter(s) {unknown}"
+                )
+            for name, rel in randomize.items():
+                if not np.isfinite(rel) or rel < 0:
+                    raise ValueError(
+                        f"{type(self).__name__}: randomize[{name!r}] must be a finite "
+                        f"std >= 0, got {rel}"
+                    )
         self._randomize = dict(randomize or {})
         noise = np.broadcast_to(np.asarray(obs_noise_std, dtype=float), (model.nx,)).copy()
         if np.any(noise < 0) or not np.all(np.isfinite(noise)):
             raise ValueError(f"{type(self).__name__}: obs_noise_std must be finite and >= 0")
         self._obs_noise = noise
+        self._noisy = bool(np.any(noise > 0))
         self._build_plant(self._plant_params_nominal)
         self._u_lo = model.u_min.astype(np.float64)
         self._u_hi = model.u_max.astype(np.float64)
+        self._u_lo_list = self._u_lo.tolist()
+        self._u_hi_list = self._u_hi.tolist()
+        self._u_shape = (model.nu,)
         self._x = np.zeros(model.nx)
         self._t = 0.0
         self._renderer: Any = None
@@ -101,7 +123,8 @@ class ModelEnv(gym.Env):
             self.plant = self.model
         else:
             self.plant = type(self.model)(params)
-        self._sim = self.plant.simulator(self.dt / self.substeps, 1)
+        # One call per control period: ERK4 with `substeps` sub-steps, built from f.
+        self._sim = self.plant.simulator(self.dt, self.substeps)
         self._sim_x = self._sim.args[0]
         self._sim_u = self._sim.args[1]
         self._sim_out = self._sim.res[0]
@@ -134,7 +157,9 @@ class ModelEnv(gym.Env):
         options = dict(options or {})
         self._randomize_plant()
         if "state" in options:
-            x0 = self.model.check_state(options.pop("state"), what=f"{type(self).__name__}.reset state")
+            x0 = self.model.check_state(
+                options.pop("state"), what=f"{type(self).__name__}.reset state"
+            )
         else:
             x0 = self._sample_initial_state(options)
         self._x = np.array(x0, dtype=np.float64)
@@ -143,59 +168,106 @@ class ModelEnv(gym.Env):
         self._on_reset(options)
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), self._info(saturated=False, applied=self._last_u)
+        return self._get_obs(), self._info(False, self._last_u.copy())
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        u = self._check_action(action)
-        applied = np.minimum(np.maximum(u, self._u_lo), self._u_hi)
-        saturated = bool(np.any(applied != u))
+        vals = self._check_action(action)
+        # Actuator saturation on Python floats (nu <= 4: faster than numpy ufuncs).
+        applied = [
+            lo if v < lo else (hi if v > hi else v)
+            for v, lo, hi in zip(vals, self._u_lo_list, self._u_hi_list)  # noqa: B905
+        ]
+        saturated = applied != vals
         x_prev = self._x
-        self._x = self._integrate(x_prev, applied)
+        self._sim_x[:] = x_prev
+        self._sim_u[:] = applied
+        self._sim.eval()
+        x = self._sim_out.copy()
+        self._x = x
         self._t += self.dt
-        self._last_u = applied
-        reward, terminated = self._reward_and_done(x_prev, applied, self._x)
+        u = np.array(applied)
+        self._last_u = u
+        reward, terminated = self._reward_and_done(x_prev, u, x)
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), float(reward), bool(terminated), False, self._info(saturated, applied)
+        return self._get_obs(), float(reward), bool(terminated), False, self._info(saturated, u)
 
     def _integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        self._sim_u[:] = u
+        """One control period of the plant from ``x`` under constant ``u`` (no saturation)."""
         self._sim_x[:] = x
-        for _ in range(self.substeps):
-            self._sim.eval()
-            self._sim_x[:] = self._sim_out
+        self._sim_u[:] = u
+        self._sim.eval()
         return self._sim_out.copy()
 
-    def _check_action(self, action: Any) -> np.ndarray:
-        name = type(self).__name__
-        try:
-            u = np.asarray(action, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{name}.step: action must be numeric of shape ({self.model.nu},), got {action!r}") from exc
-        if u.shape != (self.model.nu,):
-            if u.size == self.model.nu and u.ndim <= 2:
-                u = u.reshape(self.model.nu)
-            else:
+    def _check_action(self, action: Any) -> list[float]:
+        """Validate an action; return it as a list of ``nu`` finite Python floats."""
+        if (
+            type(action) is np.ndarray
+            and action.shape == self._u_shape
+            and action.dtype.kind == "f"
+        ):
+            vals = action.tolist()  # fast path: what every agent sends
+        else:
+            vals = self._coerce_action(action)
+        for v in vals:
+            if not _isfinite(v):
                 raise ValueError(
-                    f"{name}.step: expected action of shape ({self.model.nu},), got shape {u.shape}"
+                    f"{type(self).__name__}.step: action must be finite, got {vals} "
+                    f"(expected shape ({self.model.nu},))"
                 )
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"{name}.step: action must be finite, got {u.tolist()}")
-        return u
+        return vals
+
+    def _coerce_action(self, action: Any) -> list[float]:
+        name = type(self).__name__
+        nu = self.model.nu
+        expected = f"a numeric array of shape ({nu},)"
+        if isinstance(action, (str, bytes)):
+            raise ValueError(f"{name}.step: expected {expected}, got {action!r}")
+        try:
+            u = np.asarray(action)
+        except Exception as exc:  # ragged sequences and the like
+            raise ValueError(f"{name}.step: expected {expected}, got {action!r}") from exc
+        if u.dtype.kind not in "biuf":
+            raise ValueError(f"{name}.step: expected {expected}, got {action!r} (dtype {u.dtype})")
+        # Accept singleton axes around the nu entries ((1, nu), (nu, 1), scalar for nu = 1).
+        core = tuple(d for d in u.shape if d != 1)
+        if not (core == (nu,) or (nu == 1 and core == ())):
+            raise ValueError(f"{name}.step: expected action of shape ({nu},), got shape {u.shape}")
+        return u.astype(np.float64).reshape(nu).tolist()
 
     def _measured_state(self) -> np.ndarray:
-        if np.any(self._obs_noise > 0):
+        if self._noisy:
             return self._x + self._obs_noise * self.np_random.standard_normal(self.model.nx)
         return self._x
 
     def _info(self, saturated: bool, applied: np.ndarray) -> dict[str, Any]:
-        return {
+        info = {
             "state": self._x.copy(),
             "time": self._t,
-            "applied_action": np.array(applied, dtype=np.float64),
+            "applied_action": applied,
             "action_saturated": saturated,
-            **self._extra_info(),
         }
+        info.update(self._extra_info())
+        return info
+
+    # ---------------------------------------------------------------- rendering
+    def render(self) -> np.ndarray | None:
+        """``"rgb_array"``: an ``HxWx3`` ``uint8`` frame; ``"human"``: show it in a window."""
+        if self.render_mode is None:
+            gym.logger.warn(
+                f"{type(self).__name__}.render() called without a render_mode; pass "
+                f'render_mode="rgb_array" or "human" to gym.make.'
+            )
+            return None
+        frame = self._render_frame()
+        if self.render_mode == "rgb_array":
+            return frame
+        if self._renderer is None:
+            from nmpc_gym.envs.rendering import Window
+
+            self._renderer = Window(type(self).__name__, frame.shape[1], frame.shape[0])
+        self._renderer.show(frame, self.metadata.get("render_fps", 50))
+        return None
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -212,8 +284,13 @@ class ModelEnv(gym.Env):
     def _get_obs(self) -> np.ndarray:  # pragma: no cover
         raise NotImplementedError
 
-    def _reward_and_done(self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray) -> tuple[float, bool]:
+    def _reward_and_done(
+        self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
+    ) -> tuple[float, bool]:
         raise NotImplementedError  # pragma: no cover
 
     def _extra_info(self) -> dict[str, Any]:
         return {}
+
+    def _render_frame(self) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError(f"{type(self).__name__} does not implement rendering")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,15 @@ from nmpc_gym.envs.base import ModelEnv
 from nmpc_gym.models.pendubot import Pendubot, PendubotParams
 
 __all__ = ["PendubotEnv", "wrap_angle"]
+
+_cos = math.cos
+_sin = math.sin
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap(a: float) -> float:
+    """``wrap_angle`` for one Python float (hot path)."""
+    return (a + math.pi) % _TWO_PI - math.pi
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -53,7 +63,8 @@ class PendubotEnv(ModelEnv):
 
     ## Starting State
     Down-down ``(-pi, 0, 0, 0)`` plus ``U(-init_noise, init_noise)`` on every
-    component, drawn from ``np_random``; or ``reset(options={"state": x})``.
+    component, drawn from ``np_random``; or ``reset(options={"state": x})``
+    (validated: shape ``(4,)``, finite). Other option keys raise ``ValueError``.
 
     ## Episode End
     No termination: the time limit (``max_episode_steps=500``, 10 s at the default
@@ -70,7 +81,17 @@ class PendubotEnv(ModelEnv):
     * ``init_noise``: half-width of the initial-state noise;
     * ``params``: :class:`PendubotParams` of the nominal model;
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
-      measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`).
+      measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`);
+    * ``render_mode``: ``"rgb_array"`` (500x500x3 ``uint8`` frames: both links, the
+      dashed goal direction, a torque bar that turns red at saturation and a red
+      border while a velocity limit is exceeded; numpy only) or ``"human"`` (the
+      same frames in a pygame window, ``pip install "nmpc_gym[viz]"``).
+
+    ## Info
+    ``state`` (raw state), ``time`` [s], ``applied_action`` (after saturation),
+    ``action_saturated``, ``dq_max``, ``velocity_violation`` (``max(|dq| - dq_max, 0)``
+    per joint), ``velocity_limit_exceeded``, ``upright`` (both links within 0.1 rad
+    of up-up).
 
     ## Version History
     * v0: initial version.
@@ -116,48 +137,114 @@ class PendubotEnv(ModelEnv):
         self.torque_penalty = float(torque_penalty)
         self.limit_penalty = float(limit_penalty)
         self.init_noise = float(init_noise)
+        self._u_max = float(params.u_max)
+        self._dq_max_1, self._dq_max_2 = self.dq_max.tolist()
         um = float(params.u_max)
         self.action_space = spaces.Box(-um, um, shape=(1,), dtype=np.float32)
         high = np.array([1, 1, 1, 1, self.VEL_OBS_MAX, self.VEL_OBS_MAX], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
-        self._obs = np.zeros(6, dtype=np.float32)
 
     def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         return self.model.down_down + noise
 
-    def _get_obs(self) -> np.ndarray:
-        x = self._measured_state()
-        obs = self._obs
-        obs[0] = np.cos(x[0])
-        obs[1] = np.sin(x[0])
-        obs[2] = np.cos(x[1])
-        obs[3] = np.sin(x[1])
-        obs[4] = min(max(x[2], -self.VEL_OBS_MAX), self.VEL_OBS_MAX)
-        obs[5] = min(max(x[3], -self.VEL_OBS_MAX), self.VEL_OBS_MAX)
-        return obs.copy()
+    def _on_reset(self, options: dict[str, Any]) -> None:
+        if options:
+            raise ValueError(
+                f"PendubotEnv.reset: unknown option(s) {sorted(options)}; known: ['state']"
+            )
 
-    def _reward_and_done(self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray) -> tuple[float, bool]:
-        q1, q2, dq1, dq2 = x
-        r = np.cos(q1) + np.cos(q1 + q2)
+    def _get_obs(self) -> np.ndarray:
+        q1, q2, dq1, dq2 = self._measured_state().tolist()
+        vm = self.VEL_OBS_MAX
+        return np.array(
+            [
+                _cos(q1), _sin(q1), _cos(q2), _sin(q2),
+                -vm if dq1 < -vm else (vm if dq1 > vm else dq1),
+                -vm if dq2 < -vm else (vm if dq2 > vm else dq2),
+            ],
+            dtype=np.float32,
+        )  # fmt: skip
+
+    def _reward_and_done(
+        self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
+    ) -> tuple[float, bool]:
+        q1, q2, dq1, dq2 = x.tolist()
+        r = _cos(q1) + _cos(q1 + q2)
         r -= self.velocity_penalty * (dq1 * dq1 + dq2 * dq2)
-        un = u[0] / self.model.params.u_max
+        un = float(u[0]) / self._u_max
         r -= self.torque_penalty * un * un
         if self.limit_penalty > 0:
-            excess = np.maximum(np.abs(x[2:4]) - self.dq_max, 0.0)
-            r -= self.limit_penalty * float(excess.sum())
-        return float(r), False
+            e1 = abs(dq1) - self._dq_max_1
+            e2 = abs(dq2) - self._dq_max_2
+            r -= self.limit_penalty * ((e1 if e1 > 0 else 0.0) + (e2 if e2 > 0 else 0.0))
+        return r, False
 
     def _extra_info(self) -> dict[str, Any]:
-        excess = np.maximum(np.abs(self._x[2:4]) - self.dq_max, 0.0)
+        q1, q2, dq1, dq2 = self._x.tolist()
+        e1 = abs(dq1) - self._dq_max_1
+        e2 = abs(dq2) - self._dq_max_2
+        e1 = e1 if e1 > 0 else 0.0
+        e2 = e2 if e2 > 0 else 0.0
         return {
             "dq_max": self.dq_max.copy(),
-            "velocity_violation": excess,
-            "velocity_limit_exceeded": bool(np.any(excess > 0)),
-            "upright": bool(self.is_upright(self._x)),
+            "velocity_violation": np.array([e1, e2]),
+            "velocity_limit_exceeded": e1 > 0 or e2 > 0,
+            "upright": abs(_wrap(q1)) < 0.1 and abs(_wrap(q2)) < 0.1,
         }
 
     @staticmethod
     def is_upright(x: np.ndarray, tol: float = 0.1) -> bool:
         """Both links within ``tol`` rad of up-up (angles wrapped)."""
         return bool(abs(wrap_angle(x[0])) < tol and abs(wrap_angle(x[1])) < tol)
+
+    # ---------------------------------------------------------------- rendering
+    #: Frame size [px] of ``render()``.
+    RENDER_SIZE = 500
+
+    def _render_frame(self) -> np.ndarray:
+        from nmpc_gym.envs.rendering import Canvas, Viewport
+
+        n = self.RENDER_SIZE
+        p = self.model.params
+        reach = p.l1 + p.l2
+        cv = Canvas(n, n, background=(255, 255, 255))
+        view = Viewport((-reach, reach), (-reach, reach), (0, 0, n, n), margin=0.08)
+        s = view.scale
+        origin = view(0.0, 0.0)
+        x = self._x
+        (ex, ey), (tx, ty) = self.model.tip_positions(x)
+        # workspace circle, goal direction, base
+        cv.circle(origin, reach * s, (225, 225, 225), width=1.5)
+        cv.dashed_line(origin, view(0.0, reach), (150, 190, 150), width=2.0)
+        ox, oy = origin
+        cv.rect(ox - 0.06 * n, oy + 0.01 * n, ox + 0.06 * n, oy + 0.035 * n, (120, 120, 120))
+        # links and joints
+        elbow, tip = view(ex, ey), view(tx, ty)
+        cv.line(origin, elbow, (40, 70, 160), width=0.032 * n)
+        cv.line(elbow, tip, (230, 130, 30), width=0.026 * n)
+        cv.circle(origin, 0.018 * n, (20, 20, 20))
+        cv.circle(elbow, 0.014 * n, (20, 20, 20))
+        cv.circle(tip, 0.010 * n, (200, 40, 40))
+        # torque bar (red when saturated), red frame when a velocity limit is exceeded
+        un = float(self._last_u[0]) / self._u_max
+        bar_c = (200, 40, 40) if abs(un) >= 1.0 else (60, 60, 60)
+        y0 = 0.95 * n
+        cv.rect(
+            0.5 * n - 0.4 * n,
+            y0 - 0.012 * n,
+            0.5 * n + 0.4 * n,
+            y0 + 0.012 * n,
+            (200, 200, 200),
+            width=1,
+        )
+        cv.rect(
+            0.5 * n,
+            y0 - 0.01 * n,
+            0.5 * n + 0.4 * n * max(min(un, 1.0), -1.0),
+            y0 + 0.01 * n,
+            bar_c,
+        )
+        if abs(x[2]) > self._dq_max_1 or abs(x[3]) > self._dq_max_2:
+            cv.rect(1, 1, n - 1, n - 1, (220, 30, 30), width=4)
+        return cv.image

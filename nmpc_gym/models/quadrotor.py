@@ -312,7 +312,10 @@ class MikroKopter(Model):
         gdot = euler_rate_matrix(gamma) @ w
         vdot = ca.vertcat(0, 0, Fz / p.m) - R.T @ ca.vertcat(0, 0, p.g) - ca.cross(w, vb)
         wdot = _rigid_body_rates((p.Jxx, p.Jyy, p.Jzz), M, w)
-        Omdot = (u - p.C_D * O2 - p.D * Om) / p.J_m  # (3.31)
+        # (3.31) with the drag written C_D * Omega * |Omega|: identical for Omega >= 0 (the
+        # thesis' operating range), and it opposes the rotation when a rotor is driven
+        # backwards, instead of running away to -inf in finite time.
+        Omdot = (u - p.C_D * Om * ca.fabs(Om) - p.D * Om) / p.J_m
         return ca.vertcat(pdot, gdot, vdot, wdot, Omdot)
 
     @property

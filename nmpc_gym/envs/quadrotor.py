@@ -1,0 +1,707 @@
+"""Quadrotor position-tracking environments: Crazyflie 2.1 and MikroKopter (thesis ch. 5, 7).
+
+Both envs share :class:`QuadrotorEnv`: start from hover at ``start``, track a
+position reference (a fixed point, a function of time, or a sampled trajectory),
+end the episode on a crash (ground, arena walls, flipped attitude, non-finite
+state). They integrate the raw dynamics of :mod:`nmpc_gym.models.quadrotor` with
+ERK4 and enforce nothing but the actuator saturation.
+
+>>> import gymnasium as gym
+>>> import nmpc_gym
+>>> env = gym.make("nmpc_gym/Crazyflie-v0", reference=(0.0, 0.0, 1.0))
+>>> obs, info = env.reset(seed=0)
+>>> u_hover = env.unwrapped.model.hover()[1]
+>>> obs, reward, terminated, truncated, info = env.step(u_hover)
+>>> bool(terminated)
+False
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+
+from nmpc_gym.envs.base import ModelEnv
+from nmpc_gym.models.base import Model
+from nmpc_gym.models.quadrotor import (
+    Crazyflie,
+    CrazyflieParams,
+    MikroKopter,
+    MikroKopterParams,
+    euler_to_quat,
+)
+
+__all__ = ["CrazyflieEnv", "MikroKopterEnv", "QuadrotorEnv", "Reference", "helix_reference"]
+
+#: A position reference: a point ``(3,)``, a callable ``t -> (3,)``, or samples ``(T, 3)``.
+Reference = Sequence[float] | np.ndarray | Callable[[float], Any]
+
+#: ERK4's stability limit on the negative real axis, ``|lambda| h <= 2.785``.
+_ERK4_REAL_LIMIT = 2.785
+
+_sqrt = math.sqrt
+
+
+def helix_reference(
+    radius: float = 0.3,
+    center: tuple[float, float] = (0.0, 0.0),
+    z0: float = 0.38,
+    climb_rate: float = 0.002 / 0.015,
+    period: float = 10.0,
+) -> Callable[[float], np.ndarray]:
+    """A helical position reference ``t -> (x, y, z)`` like thesis sec. 5.5.
+
+    The thesis' helix has radius 0.3 m, starts at 0.38 m and climbs 2 mm per 15 ms
+    period; its angular speed is not given, ``period`` (s per turn) sets it. The
+    helix starts at ``(center_x + radius, center_y, z0)``.
+
+    Args:
+        radius: helix radius [m].
+        center: horizontal centre ``(x, y)`` [m].
+        z0: initial height [m].
+        climb_rate: vertical speed [m/s] (default 0.002 m / 0.015 s).
+        period: duration of one turn [s].
+    """
+    for name, v in (("radius", radius), ("period", period), ("z0", z0), ("climb_rate", climb_rate)):
+        if not np.isfinite(v):
+            raise ValueError(f"helix_reference: {name} must be finite, got {v}")
+    if radius < 0 or period <= 0:
+        raise ValueError(
+            f"helix_reference: need radius >= 0 and period > 0, got {radius}, {period}"
+        )
+    cx, cy = float(center[0]), float(center[1])
+    w = 2 * math.pi / period
+
+    def ref(t: float) -> np.ndarray:
+        return np.array(
+            [cx + radius * math.cos(w * t), cy + radius * math.sin(w * t), z0 + climb_rate * t]
+        )
+
+    return ref
+
+
+class QuadrotorEnv(ModelEnv):
+    """Common base of :class:`CrazyflieEnv` and :class:`MikroKopterEnv` (see their manuals).
+
+    Subclasses provide the model-specific pieces: the hover state, the initial
+    attitude perturbation, the observation of attitude / rotors, the body-to-inertial
+    rotation (rendering, flip test) and the largest stable ERK4 sub-step.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 67}
+    DEFAULT_SUBSTEPS: ClassVar[int] = 3
+    DEFAULT_MAX_TILT: ClassVar[float] = math.pi / 2
+    #: Body rates are divided by this [rad/s] in the observation.
+    RATE_SCALE: ClassVar[float] = 10.0
+    #: Bound of the unbounded (scaled) observation entries; they are clipped to +-this.
+    OBS_MAX: ClassVar[float] = 100.0
+    #: Rotor positions in the body frame, in units of ``params.l`` (rendering).
+    ROTOR_LAYOUT: ClassVar[np.ndarray]
+    #: Number of attitude entries (quaternion: 4; sin/cos of Euler angles: 6).
+    N_ATT_OBS: ClassVar[int]
+
+    def __init__(
+        self,
+        model: Model,
+        dt: float = 0.015,
+        substeps: int | None = None,
+        reference: Reference | None = (1.0, -1.0, 1.0),
+        reference_dt: float | None = None,
+        start: Sequence[float] = (0.0, 0.0, 1.0),
+        init_noise: float = 0.01,
+        arena: Sequence[Sequence[float]] = ((-3.0, 3.0), (-3.0, 3.0), (0.0, 3.0)),
+        max_tilt: float | None = None,
+        input_penalty: float = 0.01,
+        crash_penalty: float = 100.0,
+        alive_bonus: float = 0.0,
+        plant_params: Any = None,
+        randomize: dict[str, float] | None = None,
+        obs_noise_std: float | np.ndarray = 0.0,
+        render_mode: str | None = None,
+    ) -> None:
+        name = type(self).__name__
+        substeps = self.DEFAULT_SUBSTEPS if substeps is None else substeps
+        super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
+        arena_arr = np.asarray(arena, dtype=np.float64)
+        if (
+            arena_arr.shape != (3, 2)
+            or not np.all(np.isfinite(arena_arr))
+            or np.any(arena_arr[:, 0] >= arena_arr[:, 1])
+        ):
+            raise ValueError(
+                f"{name}: arena must be ((xmin, xmax), (ymin, ymax), (zmin, zmax)) with "
+                f"min < max, got {arena}"
+            )
+        self.arena = arena_arr
+        self._arena_list = arena_arr.ravel().tolist()
+        self.start = self._check_point(start, "start")
+        if np.any(self.start <= arena_arr[:, 0]) or np.any(self.start >= arena_arr[:, 1]):
+            raise ValueError(
+                f"{name}: start {self.start.tolist()} must lie strictly inside the arena "
+                f"{arena_arr.tolist()}"
+            )
+        max_tilt = self.DEFAULT_MAX_TILT if max_tilt is None else float(max_tilt)
+        if not 0 < max_tilt <= math.pi:
+            raise ValueError(f"{name}: max_tilt must be in (0, pi] rad, got {max_tilt}")
+        self.max_tilt = max_tilt
+        self._cos_max_tilt = math.cos(max_tilt)
+        for arg, v in (("init_noise", init_noise), ("input_penalty", input_penalty),
+                       ("crash_penalty", crash_penalty)):  # fmt: skip
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"{name}: {arg} must be finite and >= 0, got {v}")
+        if not np.isfinite(alive_bonus):
+            raise ValueError(f"{name}: alive_bonus must be finite, got {alive_bonus}")
+        self.init_noise = float(init_noise)
+        self.input_penalty = float(input_penalty)
+        self.crash_penalty = float(crash_penalty)
+        self.alive_bonus = float(alive_bonus)
+        if reference_dt is not None and (not np.isfinite(reference_dt) or reference_dt <= 0):
+            raise ValueError(f"{name}: reference_dt must be positive, got {reference_dt}")
+        self.reference_dt = self.dt if reference_dt is None else float(reference_dt)
+        self._set_reference(self.start if reference is None else reference)
+
+        u_hover = model.hover()[1]
+        self.u_hover = np.asarray(u_hover, dtype=np.float64)
+        self._u_hover_list = self.u_hover.tolist()
+        self._inv_range2 = [1.0 / (h - l) ** 2 for l, h in zip(self._u_lo_list, self._u_hi_list)]  # noqa: B905
+        self.action_space = spaces.Box(
+            self._u_lo.astype(np.float32), self._u_hi.astype(np.float32), dtype=np.float32
+        )
+        n_obs = 3 + self.N_ATT_OBS + 6 + self._n_rotor_obs
+        high = np.full(n_obs, self.OBS_MAX, dtype=np.float32)
+        high[3 : 3 + self.N_ATT_OBS] = 1.0
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+        self._obs_lo = -high
+        self._obs_hi = high
+        self._ref = self._reference_at(0.0)
+        self._crash = ""
+        self._trail: deque[np.ndarray] = deque(maxlen=300)
+
+    _n_rotor_obs: ClassVar[int] = 0
+
+    # ---------------------------------------------------------------- reference
+    def _check_point(self, p: Any, what: str) -> np.ndarray:
+        try:
+            arr = np.asarray(p, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{type(self).__name__}: {what} must be 3 numbers, got {p!r}") from exc
+        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+            raise ValueError(
+                f"{type(self).__name__}: {what} must be a finite (3,) position, got {p!r}"
+            )
+        return arr
+
+    def _set_reference(self, reference: Reference) -> None:
+        """Validate and store a reference (point, callable or ``(T, 3)`` samples)."""
+        self._ref_fun: Callable[[float], Any] | None = None
+        self._ref_samples: np.ndarray | None = None
+        self._ref_point: np.ndarray | None = None
+        if callable(reference):
+            self._ref_fun = reference
+            self._check_point(reference(0.0), "reference(0.0)")
+            return
+        try:
+            arr = np.asarray(reference, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"{type(self).__name__}: reference must be a (3,) point, a (T, 3) array or a "
+                f"callable t -> (3,), got {reference!r}"
+            ) from exc
+        if arr.shape == (3,):
+            self._ref_point = self._check_point(arr, "reference")
+        elif arr.ndim == 2 and arr.shape[1] == 3 and arr.shape[0] >= 1:
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{type(self).__name__}: reference samples must be finite")
+            self._ref_samples = arr.copy()
+        else:
+            raise ValueError(
+                f"{type(self).__name__}: reference must be a (3,) point, a (T, 3) array or a "
+                f"callable t -> (3,), got shape {arr.shape}"
+            )
+
+    def _reference_at(self, t: float) -> np.ndarray:
+        """Reference position at time ``t`` [s] (samples: interpolated linearly, then held)."""
+        if self._ref_point is not None:
+            return self._ref_point
+        if self._ref_samples is not None:
+            s = self._ref_samples
+            k = t / self.reference_dt
+            i = int(k)
+            if i >= len(s) - 1:
+                return s[-1]
+            a = k - i
+            return s[i] if a == 0.0 else (1.0 - a) * s[i] + a * s[i + 1]
+        assert self._ref_fun is not None
+        r = np.asarray(self._ref_fun(t), dtype=np.float64)
+        if r.shape != (3,):
+            raise ValueError(
+                f"{type(self).__name__}: reference({t:.4g}) must return shape (3,), got {r.shape}"
+            )
+        return r
+
+    @property
+    def reference(self) -> np.ndarray:
+        """The current reference position [m] (a copy)."""
+        return np.array(self._ref, dtype=np.float64)
+
+    def reference_at(self, t: float) -> np.ndarray:
+        """The reference position [m] at time ``t`` [s] since reset (a copy)."""
+        return np.array(self._reference_at(float(t)), dtype=np.float64)
+
+    # ---------------------------------------------------------------- plant / reset hooks
+    def _build_plant(self, params: Any) -> None:
+        super()._build_plant(params)
+        h = self.dt / self.substeps
+        h_max = self._max_stable_step(self.plant)
+        if h > h_max:
+            raise ValueError(
+                f"{type(self).__name__}: ERK4 sub-step dt/substeps = {h:.4g} s is unstable for "
+                f"this plant (largest stable sub-step {h_max:.4g} s); use at least "
+                f"substeps={math.ceil(self.dt / h_max)}"
+            )
+
+    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+        rng = self.np_random
+        e = self.init_noise
+        pos = self.start + rng.uniform(-e, e, 3)
+        angles = rng.uniform(-e, e, 3)
+        vel = rng.uniform(-e, e, 3)
+        rates = rng.uniform(-e, e, 3)
+        return self._compose_state(pos, angles, vel, rates)
+
+    def _on_reset(self, options: dict[str, Any]) -> None:
+        if "reference" in options:
+            self._set_reference(options.pop("reference"))
+        if options:
+            raise ValueError(
+                f"{type(self).__name__}.reset: unknown option(s) {sorted(options)}; "
+                "known: ['reference', 'state']"
+            )
+        self._check_initial_state(self._x)
+        self._ref = self._reference_at(0.0)
+        self._crash = self._crash_reason(self._x)
+        self._trail.clear()
+        self._trail.append(self._x[0:3].copy())
+
+    def _check_initial_state(self, x: np.ndarray) -> None:
+        """Model-specific checks of a reset state (hook)."""
+
+    # ---------------------------------------------------------------- step hooks
+    def _crash_reason(self, x: np.ndarray) -> str:
+        px, py, pz = x[0:3].tolist()
+        if not _isfinite_all(x):
+            return "non-finite"
+        xmin, xmax, ymin, ymax, zmin, zmax = self._arena_list
+        if pz < zmin:
+            return "ground"
+        if not (xmin <= px <= xmax and ymin <= py <= ymax and pz <= zmax):
+            return "arena"
+        if self._up_z(x) < self._cos_max_tilt:
+            return "flipped"
+        return self._extra_crash_reason(x)
+
+    def _extra_crash_reason(self, x: np.ndarray) -> str:
+        return ""
+
+    def _reward_and_done(
+        self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
+    ) -> tuple[float, bool]:
+        self._ref = ref = self._reference_at(self._t)
+        crash = self._crash_reason(x)
+        self._crash = crash
+        if self.render_mode is not None:
+            self._trail.append(x[0:3].copy())
+        ex, ey, ez = (x[0:3] - ref).tolist()
+        du = 0.0
+        for ui, uh, w in zip(u.tolist(), self._u_hover_list, self._inv_range2):  # noqa: B905
+            d = ui - uh
+            du += d * d * w
+        r = self.alive_bonus - _sqrt(ex * ex + ey * ey + ez * ez) - self.input_penalty * du
+        if crash:
+            r -= self.crash_penalty
+            if not math.isfinite(r):
+                r = -self.crash_penalty - self.OBS_MAX
+        return r, bool(crash)
+
+    def _get_obs(self) -> np.ndarray:
+        x = self._measured_state()
+        obs = self._observe(x, x[0:3] - self._ref).astype(np.float32)
+        if self._crash == "non-finite":
+            np.nan_to_num(obs, copy=False, nan=0.0, posinf=self.OBS_MAX, neginf=-self.OBS_MAX)
+        return obs.clip(self._obs_lo, self._obs_hi, out=obs)
+
+    def _extra_info(self) -> dict[str, Any]:
+        ex, ey, ez = (self._x[0:3] - self._ref).tolist()
+        return {
+            "reference": np.array(self._ref, dtype=np.float64),
+            "position_error": _sqrt(ex * ex + ey * ey + ez * ez),
+            "crash": self._crash,
+        }
+
+    # ---------------------------------------------------------------- model-specific
+    def _compose_state(
+        self, pos: np.ndarray, angles: np.ndarray, vel: np.ndarray, rates: np.ndarray
+    ) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def _up_z(self, x: np.ndarray) -> float:  # pragma: no cover
+        """Vertical component of the body z-axis (cosine of the tilt)."""
+        raise NotImplementedError
+
+    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:  # pragma: no cover
+        """Rotation matrix body -> inertial of state ``x`` (default: current state)."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _max_stable_step(model: Model) -> float:  # pragma: no cover
+        raise NotImplementedError
+
+    # ---------------------------------------------------------------- rendering
+    #: Frame size [px] of ``render()``: two square panels side by side.
+    RENDER_PANEL = 400
+    #: Drawn arm length [px] (the vehicle is drawn enlarged, not to arena scale).
+    RENDER_ARM_PX = 18.0
+
+    def _render_frame(self) -> np.ndarray:
+        from nmpc_gym.envs.rendering import Canvas, Viewport
+
+        n = self.RENDER_PANEL
+        cv = Canvas(2 * n, n, background=(250, 250, 250))
+        (xmin, xmax), (ymin, ymax), (zmin, zmax) = self.arena.tolist()
+        x = self._x
+        finite = _isfinite_all(x)
+        R = self.body_to_inertial(x) if finite else np.eye(3)
+        rotors_b = self.ROTOR_LAYOUT
+        trail = np.array(self._trail) if self._trail else x[None, 0:3]
+        ref = np.asarray(self._ref)
+        future = self._future_reference()
+        # panel 0: top view (x right, y up); panel 1: side view (x right, z up)
+        for k, (ia, ib, (amin, amax), (bmin, bmax)) in enumerate(
+            ((0, 1, (xmin, xmax), (ymin, ymax)), (0, 2, (xmin, xmax), (zmin, zmax)))
+        ):
+            view = Viewport((amin, amax), (bmin, bmax), (k * n, 0, n, n), margin=0.06)
+            c0, r0 = view(amin, bmax)
+            c1, r1 = view(amax, bmin)
+            cv.rect(c0, r0, c1, r1, (255, 255, 255))
+            cv.rect(c0, r0, c1, r1, (170, 170, 170), width=1.5)
+            if k == 1:  # ground
+                cv.line(view(amin, zmin), view(amax, zmin), (130, 90, 50), width=3)
+            if future is not None:
+                cv.polyline([view(p[ia], p[ib]) for p in future], (150, 200, 150), width=1.5)
+            cv.polyline([view(p[ia], p[ib]) for p in trail], (120, 160, 230), width=1.5)
+            rc = view(ref[ia], ref[ib])
+            cv.circle(rc, 7, (40, 160, 60), width=2)
+            cv.cross(rc, 4, (40, 160, 60), width=2)
+            if not finite:
+                continue
+            c = view(x[ia], x[ib])
+            arm = self.RENDER_ARM_PX
+            for j, rb in enumerate(rotors_b):
+                d = R @ rb  # unit arm direction, inertial
+                tip = (c[0] + arm * d[ia], c[1] - arm * d[ib])
+                cv.line(c, tip, (60, 60, 60), width=3)
+                cv.circle(tip, 5, (210, 60, 50) if j == 0 else (70, 70, 200))
+            up = R[:, 2]
+            cv.line(
+                c, (c[0] + 0.8 * arm * up[ia], c[1] - 0.8 * arm * up[ib]), (40, 160, 60), width=2
+            )
+            cv.circle(c, 4, (20, 20, 20))
+        cv.line((n, 0), (n, n), (120, 120, 120), width=2)
+        if self._crash:
+            cv.rect(1, 1, 2 * n - 1, n - 1, (220, 30, 30), width=4)
+        return cv.image
+
+    def _future_reference(self) -> np.ndarray | None:
+        """Reference samples for drawing (none for a fixed point)."""
+        if self._ref_point is not None:
+            return None
+        if self._ref_samples is not None:
+            return self._ref_samples[:: max(len(self._ref_samples) // 200, 1)]
+        ts = self._t + np.linspace(0.0, 5.0, 60)
+        return np.array([self._reference_at(float(t)) for t in ts])
+
+
+def _isfinite_all(x: np.ndarray) -> bool:
+    # A finite sum implies finite entries; an overflowing sum falls back to the exact test.
+    return math.isfinite(x.sum()) or bool(np.all(np.isfinite(x)))
+
+
+# ============================================================================= Crazyflie
+class CrazyflieEnv(QuadrotorEnv):
+    """Fly the Crazyflie 2.1 nano-quadrotor from hover to a position reference.
+
+    ## Description
+    The Crazyflie model of thesis eq. (3.33) (Table 3.2, mass 0.033 kg: see
+    :class:`~nmpc_gym.models.CrazyflieParams`), 13 states, inputs the four propeller
+    speeds. The env integrates the raw dynamics with ERK4 (``substeps`` per control
+    period, default 3 x 5 ms in the thesis' 15 ms period of chapter 5) and enforces
+    only the 0..22 krpm saturation. The quaternion is *not* renormalised by the env:
+    the model's own norm-correction term (``params.quat_gain``) keeps it at unit norm,
+    so ``env.step`` equals the model's ERK4 map exactly (tested to 1e-9 over minutes).
+
+    ## Action Space
+    ``Box(0, 22, (4,), float32)``: propeller speeds ``Omega_1..Omega_4`` [krpm]
+    (X configuration of eq. 3.27). Hover: ``model.hover()[1]`` = 15.78 krpm each.
+    Out-of-range actions are saturated and flagged in ``info["action_saturated"]``.
+
+    ## Observation Space
+    ``Box((13,), float32)``:
+
+    | idx | observation | unit / scale |
+    |-----|-------------|--------------|
+    | 0-2 | ``p - p_ref(t)``: position error, inertial (North-West-Up) | m |
+    | 3-6 | attitude quaternion ``(qw, qx, qy, qz)`` (Hamilton, state convention of the model) | - |
+    | 7-9 | body-frame linear velocity ``v_b`` | m/s |
+    | 10-12 | body rates ``omega / 10`` | 10 rad/s |
+
+    Unbounded entries are clipped to +-100, the quaternion to +-1 (only matters with
+    measurement noise). The raw state is ``env.unwrapped.state`` / ``info["state"]``.
+
+    ## Rewards
+    ``r = alive_bonus - ||p - p_ref(t)||_2 - input_penalty * sum_i ((u_i - u_hover) / 22)^2``
+    per step (the distance in m after the step; the input term penalises deviation
+    from hover thrust, normalised by the actuator range), minus ``crash_penalty`` on
+    the step that crashes. With the default ``alive_bonus = 0`` the reward is always
+    negative, so for RL set ``alive_bonus`` above the typical distance (e.g. 2) or a
+    large ``crash_penalty``, or crashing early becomes attractive.
+
+    ## Starting State
+    Hover at ``start`` (default ``(0, 0, 1)`` m) with level attitude, plus
+    ``U(-init_noise, init_noise)`` on position [m], roll/pitch/yaw [rad] (converted
+    to the quaternion), body velocity [m/s] and body rates [rad/s]; or
+    ``reset(options={"state": x})`` (validated). ``options={"reference": ref}`` swaps
+    the reference for the episode.
+
+    ## Episode End
+    Terminated on a crash, reported in ``info["crash"]``: ``"ground"`` (``z`` below
+    the arena floor, default 0), ``"arena"`` (outside ``arena``, default
+    ``|x|, |y| <= 3``, ``z <= 3`` m), ``"flipped"`` (tilt of the body z-axis above
+    ``max_tilt``, default 90 deg) or ``"non-finite"``. Truncated by the time limit
+    (``max_episode_steps=1000``, 15 s at 15 ms) set at registration.
+
+    ## Arguments
+    ``gym.make("nmpc_gym/Crazyflie-v0", dt=0.015, substeps=3, reference=(1, -1, 1), ...)``:
+
+    * ``dt``: control period [s] (thesis ch. 5: 15 ms); ``substeps``: ERK4 sub-steps;
+      a sub-step beyond the stability limit raises ``ValueError``;
+    * ``reference``: a fixed point ``(3,)`` [m] (default ``(1, -1, 1)``, the thesis'
+      step target ``p^d``), a callable ``t -> (3,)`` of the time since reset
+      (e.g. :func:`helix_reference`), or samples ``(T, 3)`` spaced ``reference_dt``
+      (default ``dt``), interpolated linearly and held after the last one;
+      ``None``: hold ``start``;
+    * ``start``: hover position at reset [m]; ``init_noise``: its noise half-width;
+    * ``arena``: ``((xmin, xmax), (ymin, ymax), (zmin, zmax))`` [m], ``zmin`` is the ground;
+    * ``max_tilt``: flip threshold [rad];
+    * ``input_penalty``, ``crash_penalty``, ``alive_bonus``: reward weights;
+    * ``params``: :class:`~nmpc_gym.models.CrazyflieParams` of the nominal model;
+    * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
+      measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`);
+    * ``render_mode``: ``"rgb_array"`` (800x400x3 ``uint8``: top view x-y and side view
+      x-z, arena, trail, reference marker, vehicle drawn enlarged with rotor 1 red;
+      numpy only) or ``"human"`` (pygame window, ``pip install "nmpc_gym[viz]"``).
+
+    ## Info
+    ``state``, ``time``, ``applied_action``, ``action_saturated``, ``reference`` (current
+    reference position), ``position_error`` [m], ``crash`` (``""`` or the reason).
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    DEFAULT_SUBSTEPS = 3
+    DEFAULT_MAX_TILT = math.pi / 2
+    N_ATT_OBS = 4
+    # Rotor positions / l from the moments of eq. (3.27): M_x = sum y_i F_i, M_y = -sum x_i F_i.
+    ROTOR_LAYOUT = np.array(
+        [[1.0, -1.0, 0.0], [-1.0, -1.0, 0.0], [-1.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
+    ) / math.sqrt(2)
+
+    def __init__(self, *, params: CrazyflieParams | None = None, **kwargs: Any) -> None:
+        super().__init__(Crazyflie(params), **kwargs)
+
+    @staticmethod
+    def _max_stable_step(model: Model) -> float:
+        # The norm correction k (1 - |q|^2) q has the eigenvalue -2k at |q| = 1; the
+        # rigid-body modes of (3.33) are not stiff.
+        k = float(model.params.quat_gain)
+        return _ERK4_REAL_LIMIT / (2.0 * k) if k > 0 else math.inf
+
+    def _compose_state(self, pos, angles, vel, rates):  # type: ignore[no-untyped-def]
+        x, _ = self.model.hover(tuple(pos))
+        x[3:7] = euler_to_quat(*angles)
+        x[7:10] = vel
+        x[10:13] = rates
+        return x
+
+    def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:
+        obs = np.empty(13)
+        obs[0:3] = pos_err
+        obs[3:10] = x[3:10]
+        obs[10:13] = x[10:13] * (1.0 / self.RATE_SCALE)
+        return obs
+
+    def _up_z(self, x: np.ndarray) -> float:
+        qw, qz = float(x[3]), float(x[6])
+        return 2.0 * (qw * qw + qz * qz) - 1.0
+
+    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
+        """``S(q)^T`` of eq. (3.12) for the (normalised) quaternion of ``x``."""
+        x = self._x if x is None else np.asarray(x, dtype=np.float64)
+        qw, qx, qy, qz = x[3:7] / np.linalg.norm(x[3:7])
+        S = np.array(
+            [
+                [2 * (qw**2 + qx**2) - 1, 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)],
+                [2 * (qx * qy - qw * qz), 2 * (qw**2 + qy**2) - 1, 2 * (qy * qz + qw * qx)],
+                [2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 2 * (qw**2 + qz**2) - 1],
+            ]
+        )
+        return S.T
+
+
+# ============================================================================= MikroKopter
+class MikroKopterEnv(QuadrotorEnv):
+    """Fly the MikroKopter quadrotor (with rotor dynamics) from hover to a position reference.
+
+    ## Description
+    The MikroKopter model of thesis eq. (3.35) (Table 3.3 in the unit system of
+    :class:`~nmpc_gym.models.MikroKopterParams`: rotor speeds in kHz, torques in N m),
+    16 states including the four rotor speeds; inputs the four rotor torques. The env
+    integrates the raw dynamics with ERK4, default 3 sub-steps of 5 ms in the 15 ms
+    period of chapter 7 (Table 7.1: 0.75 s / 50); the rotor mode's eigenvalue at the
+    speed bound is ``-28.75 /s``, so a sub-step uses 5 % of ERK4's stability range,
+    and a user choice above ``model.max_stable_step()`` (97 ms) raises ``ValueError``.
+    Only the torque saturation ``|tau| <= 0.1285 N m`` is enforced; the Table-7.1 rotor
+    speed bound ``0 <= Omega <= 0.09 kHz`` is reported in ``info``, not enforced.
+
+    ## Action Space
+    ``Box(-0.1285, 0.1285, (4,), float32)``: rotor torques ``tau_1..tau_4`` [N m]
+    (+ configuration of eq. 3.28). Hover: ``model.hover()[1]`` = 0.0756 N m each.
+
+    ## Observation Space
+    ``Box((19,), float32)``:
+
+    | idx | observation | unit / scale |
+    |-----|-------------|--------------|
+    | 0-2 | ``p - p_ref(t)``: position error, inertial (North-West-Up) | m |
+    | 3-5 | ``sin(phi), sin(theta), sin(psi)`` (Z-Y-X Euler angles) | - |
+    | 6-8 | ``cos(phi), cos(theta), cos(psi)`` | - |
+    | 9-11 | body-frame linear velocity ``v_b`` | m/s |
+    | 12-14 | body rates ``omega / 10`` | 10 rad/s |
+    | 15-18 | ``(Omega_i - Omega_hover) / (omega_max - Omega_hover)`` | 0: hover, 1: 0.09 kHz |
+
+    Unbounded entries are clipped to +-100.
+
+    ## Rewards
+    As :class:`CrazyflieEnv`: ``r = alive_bonus - ||p - p_ref(t)||_2 - input_penalty *
+    sum_i ((tau_i - tau_hover) / 0.257)^2``, minus ``crash_penalty`` on a crash.
+
+    ## Starting State
+    Hover at ``start`` (default ``(0, 0, 1)`` m): level, rotors at the hover speed
+    0.0655 kHz, plus ``U(-init_noise, init_noise)`` on position, Euler angles, body
+    velocity and rates; or ``reset(options={"state": x})`` (validated; rotor speeds
+    that make the ERK4 sub-step unstable raise ``ValueError``).
+
+    ## Episode End
+    As :class:`CrazyflieEnv` (``"ground"``, ``"arena"``, ``"flipped"``, ``"non-finite"``;
+    the default ``max_tilt`` is 85 deg, away from the Euler-angle singularity at
+    ``theta = 90 deg``), plus ``"rotor-stall"``: a rotor speed below 0. Eq. (3.31) with
+    thrust ``C_T Omega^2`` and drag ``C_D Omega^2`` is only valid for ``Omega >= 0``
+    (a reversed rotor would still lift, and its speed diverges in finite time under
+    negative torque), so a stalled rotor ends the episode like a crash.
+
+    ## Arguments
+    As :class:`CrazyflieEnv`, with ``params``: :class:`~nmpc_gym.models.MikroKopterParams`.
+
+    ## Info
+    As :class:`CrazyflieEnv`, plus ``omega_max`` [kHz], ``rotor_speed_violation``
+    (``max(Omega - omega_max, 0, -Omega)`` per rotor [kHz]) and ``rotor_limit_exceeded``.
+
+    ## Version History
+    * v0: initial version.
+    """
+
+    DEFAULT_SUBSTEPS = 3
+    DEFAULT_MAX_TILT = math.radians(85.0)
+    N_ATT_OBS = 6
+    _n_rotor_obs = 4
+    # Rotor positions / l from the moments of eq. (3.28): rotor 1 on +x, 2 on +y, 3 on -x, 4 on -y.
+    ROTOR_LAYOUT = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+    def __init__(self, *, params: MikroKopterParams | None = None, **kwargs: Any) -> None:
+        model = MikroKopter(params)
+        self._omega_hover = model.hover_speed
+        self._omega_max = float(model.params.omega_max)
+        self._rotor_scale = 1.0 / (self._omega_max - self._omega_hover)
+        super().__init__(model, **kwargs)
+
+    @staticmethod
+    def _max_stable_step(model: Model) -> float:
+        return float(model.max_stable_step())
+
+    def _check_initial_state(self, x: np.ndarray) -> None:
+        p = self.plant.params
+        om = float(np.max(np.abs(x[12:16])))
+        lam = (2 * p.C_D * om + p.D) / p.J_m
+        h = self.dt / self.substeps
+        if lam * h > _ERK4_REAL_LIMIT:
+            raise ValueError(
+                f"MikroKopterEnv.reset: rotor speed {om:.4g} kHz makes the ERK4 sub-step {h:.4g} s "
+                f"unstable (|lambda| h = {lam * h:.3g} > {_ERK4_REAL_LIMIT}); use more substeps"
+            )
+
+    def _compose_state(self, pos, angles, vel, rates):  # type: ignore[no-untyped-def]
+        x, _ = self.model.hover(tuple(pos))
+        x[3:6] = angles
+        x[6:9] = vel
+        x[9:12] = rates
+        return x
+
+    def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:
+        obs = np.empty(19)
+        obs[0:3] = pos_err
+        g = x[3:6]
+        obs[3:6] = np.sin(g)
+        obs[6:9] = np.cos(g)
+        obs[9:12] = x[6:9]
+        obs[12:15] = x[9:12] * (1.0 / self.RATE_SCALE)
+        obs[15:19] = (x[12:16] - self._omega_hover) * self._rotor_scale
+        return obs
+
+    def _up_z(self, x: np.ndarray) -> float:
+        return math.cos(float(x[3])) * math.cos(float(x[4]))
+
+    def _extra_crash_reason(self, x: np.ndarray) -> str:
+        return "rotor-stall" if min(x[12:16].tolist()) < 0.0 else ""
+
+    def _extra_info(self) -> dict[str, Any]:
+        info = super()._extra_info()
+        om = self._x[12:16]
+        viol = np.maximum(np.maximum(om - self._omega_max, -om), 0.0)
+        info["omega_max"] = self._omega_max
+        info["rotor_speed_violation"] = viol
+        info["rotor_limit_exceeded"] = bool(viol.any())
+        return info
+
+    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
+        """Matrix (3.10), ``R_z(psi) R_y(theta) R_x(phi)``, of the Euler angles of ``x``."""
+        x = self._x if x is None else np.asarray(x, dtype=np.float64)
+        phi, theta, psi = x[3:6]
+        cf, sf = math.cos(phi), math.sin(phi)
+        ct, st = math.cos(theta), math.sin(theta)
+        cp, sp = math.cos(psi), math.sin(psi)
+        return np.array(
+            [
+                [cp * ct, cp * sf * st - cf * sp, sf * sp + cf * cp * st],
+                [ct * sp, cf * cp + sf * sp * st, cf * sp * st - cp * sf],
+                [-st, ct * sf, cf * ct],
+            ]
+        )

@@ -1,0 +1,223 @@
+"""Minimal rendering for the environments: numpy rasterisation plus an optional window.
+
+``render_mode="rgb_array"`` needs nothing beyond numpy: :class:`Canvas` draws thick
+lines, circles, rectangles and crosses straight into an ``HxWx3`` ``uint8`` array
+(no anti-aliasing; fast enough for videos: about a millisecond per frame).
+``render_mode="human"`` shows those frames in a pygame window (:class:`Window`);
+pygame is the optional extra ``viz`` and imported only when a window opens.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["Canvas", "Viewport", "Window"]
+
+Color = tuple[int, int, int]
+
+
+class Canvas:
+    """An RGB image with a few filled primitives, in pixel coordinates.
+
+    Pixel coordinates are ``(col, row)`` floats, ``(0, 0)`` the top-left corner.
+
+    Args:
+        width, height: image size [px].
+        background: fill colour.
+    """
+
+    def __init__(self, width: int, height: int, background: Color = (255, 255, 255)) -> None:
+        self.width = int(width)
+        self.height = int(height)
+        self.image = np.empty((self.height, self.width, 3), dtype=np.uint8)
+        self.image[...] = background
+
+    # -------------------------------------------------------------- helpers
+    def _box(
+        self, xmin: float, xmax: float, ymin: float, ymax: float
+    ) -> tuple[int, int, int, int] | None:
+        c0 = max(int(np.floor(xmin)), 0)
+        c1 = min(int(np.ceil(xmax)) + 1, self.width)
+        r0 = max(int(np.floor(ymin)), 0)
+        r1 = min(int(np.ceil(ymax)) + 1, self.height)
+        if c0 >= c1 or r0 >= r1:
+            return None
+        return c0, c1, r0, r1
+
+    def _paint(self, box: tuple[int, int, int, int], mask: np.ndarray, color: Color) -> None:
+        c0, c1, r0, r1 = box
+        self.image[r0:r1, c0:c1][mask] = color
+
+    # -------------------------------------------------------------- primitives
+    def line(
+        self, p0: Sequence[float], p1: Sequence[float], color: Color, width: float = 1.0
+    ) -> None:
+        """A segment with round caps, ``width`` pixels thick."""
+        (x0, y0), (x1, y1) = (float(p0[0]), float(p0[1])), (float(p1[0]), float(p1[1]))
+        if not all(np.isfinite((x0, y0, x1, y1))):
+            return
+        r = max(width, 1.0) / 2.0
+        box = self._box(min(x0, x1) - r, max(x0, x1) + r, min(y0, y1) - r, max(y0, y1) + r)
+        if box is None:
+            return
+        c0, c1, r0, r1 = box
+        cols = np.arange(c0, c1, dtype=np.float64)[None, :] + 0.5
+        rows = np.arange(r0, r1, dtype=np.float64)[:, None] + 0.5
+        dx, dy = x1 - x0, y1 - y0
+        L2 = dx * dx + dy * dy
+        if L2 == 0.0:
+            t = 0.0
+        else:
+            t = np.clip(((cols - x0) * dx + (rows - y0) * dy) / L2, 0.0, 1.0)
+        ex = cols - (x0 + t * dx)
+        ey = rows - (y0 + t * dy)
+        self._paint(box, ex * ex + ey * ey <= r * r, color)
+
+    def polyline(self, points: Sequence[Sequence[float]], color: Color, width: float = 1.0) -> None:
+        """Consecutive segments through ``points``."""
+        for a, b in itertools.pairwise(points):
+            self.line(a, b, color, width)
+
+    def dashed_line(
+        self,
+        p0: Sequence[float],
+        p1: Sequence[float],
+        color: Color,
+        width: float = 1.0,
+        dash: float = 8.0,
+    ) -> None:
+        """A dashed segment (dashes and gaps ``dash`` pixels long)."""
+        a, b = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
+        n = max(int(np.linalg.norm(b - a) / dash), 1)
+        for k in range(0, n, 2):
+            self.line(a + (b - a) * k / n, a + (b - a) * min(k + 1, n) / n, color, width)
+
+    def circle(
+        self, center: Sequence[float], radius: float, color: Color, width: float | None = None
+    ) -> None:
+        """A filled disc (``width=None``) or a ring ``width`` pixels thick."""
+        cx, cy = float(center[0]), float(center[1])
+        if not (np.isfinite(cx) and np.isfinite(cy)):
+            return
+        outer = radius + (width / 2.0 if width else 0.0)
+        box = self._box(cx - outer, cx + outer, cy - outer, cy + outer)
+        if box is None:
+            return
+        c0, c1, r0, r1 = box
+        cols = np.arange(c0, c1, dtype=np.float64)[None, :] + 0.5 - cx
+        rows = np.arange(r0, r1, dtype=np.float64)[:, None] + 0.5 - cy
+        d2 = cols * cols + rows * rows
+        if width is None:
+            mask = d2 <= radius * radius
+        else:
+            inner = max(radius - width / 2.0, 0.0)
+            mask = (d2 <= outer * outer) & (d2 >= inner * inner)
+        self._paint(box, mask, color)
+
+    def rect(
+        self, x0: float, y0: float, x1: float, y1: float, color: Color, width: float | None = None
+    ) -> None:
+        """An axis-aligned rectangle, filled (``width=None``) or outlined."""
+        xa, xb = sorted((float(x0), float(x1)))
+        ya, yb = sorted((float(y0), float(y1)))
+        if width is None:
+            box = self._box(xa, xb - 1, ya, yb - 1)
+            if box is not None:
+                c0, c1, r0, r1 = box
+                self.image[r0:r1, c0:c1] = color
+            return
+        for a, b in (
+            ((xa, ya), (xb, ya)),
+            ((xb, ya), (xb, yb)),
+            ((xb, yb), (xa, yb)),
+            ((xa, yb), (xa, ya)),
+        ):
+            self.line(a, b, color, width)
+
+    def cross(self, center: Sequence[float], size: float, color: Color, width: float = 2.0) -> None:
+        """An ``x``-shaped marker of half-size ``size`` pixels."""
+        cx, cy = float(center[0]), float(center[1])
+        self.line((cx - size, cy - size), (cx + size, cy + size), color, width)
+        self.line((cx - size, cy + size), (cx + size, cy - size), color, width)
+
+
+class Viewport:
+    """Maps world coordinates (``u`` right, ``v`` up) into a pixel rectangle, equal scale.
+
+    Args:
+        u_range, v_range: world intervals that must be visible.
+        rect: ``(col0, row0, width, height)`` of the target pixel rectangle.
+        margin: extra border as a fraction of the larger span.
+    """
+
+    def __init__(
+        self,
+        u_range: tuple[float, float],
+        v_range: tuple[float, float],
+        rect: tuple[int, int, int, int],
+        margin: float = 0.05,
+    ) -> None:
+        c0, r0, w, h = rect
+        du = u_range[1] - u_range[0]
+        dv = v_range[1] - v_range[0]
+        span = max(du, dv) * (1.0 + 2.0 * margin)
+        self.scale = min(w, h) / span  # px per world unit
+        self.uc = 0.5 * (u_range[0] + u_range[1])
+        self.vc = 0.5 * (v_range[0] + v_range[1])
+        self.cc = c0 + 0.5 * w
+        self.rc = r0 + 0.5 * h
+
+    def __call__(self, u: float, v: float) -> tuple[float, float]:
+        """Pixel ``(col, row)`` of the world point ``(u, v)``."""
+        return self.cc + (u - self.uc) * self.scale, self.rc - (v - self.vc) * self.scale
+
+
+class Window:
+    """A pygame window that shows ``HxWx3`` frames (``render_mode="human"``).
+
+    Raises:
+        gymnasium.error.DependencyNotInstalled: pygame is missing.
+        RuntimeError: no display is available.
+    """
+
+    def __init__(self, title: str, width: int, height: int) -> None:
+        try:
+            os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+            import pygame
+        except ImportError as exc:
+            from gymnasium.error import DependencyNotInstalled
+
+            raise DependencyNotInstalled(
+                'pygame is not installed; render_mode="human" needs it: '
+                'pip install "nmpc_gym[viz]" (render_mode="rgb_array" works without it)'
+            ) from exc
+        self._pg = pygame
+        pygame.init()
+        try:
+            pygame.display.init()
+            self.screen = pygame.display.set_mode((int(width), int(height)))
+        except pygame.error as exc:
+            raise RuntimeError(
+                f'render_mode="human" needs a display ({exc}); use render_mode="rgb_array", '
+                "or set SDL_VIDEODRIVER=dummy for a headless window"
+            ) from exc
+        pygame.display.set_caption(title)
+        self.clock = pygame.time.Clock()
+
+    def show(self, frame: np.ndarray, fps: float) -> None:
+        """Blit ``frame`` and wait to keep ``fps`` frames per second."""
+        pg = self._pg
+        pg.event.pump()
+        surface = pg.surfarray.make_surface(np.ascontiguousarray(frame.swapaxes(0, 1)))
+        self.screen.blit(surface, (0, 0))
+        pg.display.flip()
+        self.clock.tick(fps)
+
+    def close(self) -> None:
+        pg = self._pg
+        pg.display.quit()
+        pg.quit()
