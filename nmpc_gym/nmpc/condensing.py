@@ -1,0 +1,231 @@
+"""Full condensing of the multiple-shooting QP (thesis sec. 2.4.1), O(N^2).
+
+The states are eliminated through the linearised continuity constraints (2.36c),
+``dx_{k+1} = A_k dx_k + B_k du_k + c_k``. Appending the constant 1 to the state,
+``xt_k = (dx_k, 1)``, turns them into the homogeneous recursion
+``xt_{k+1} = At_k xt_k + Bt_k du_k`` with ``At_k = [[A_k, c_k], [0, 1]]``,
+``Bt_k = [B_k; 0]``, and the Gauss-Newton stage cost (2.57) into the quadratic form
+``Qt_k = [[Q_k, q_k], [q_k^T, 0]]``, ``St_k = [S_k, r_k]``, ``R_k``. In the condensed
+variables ``zt = (dx_0, 1, du_0, ..., du_{N-1})`` the state is ``xt_k = T_k zt`` with
+``T_0 = I`` (on the first ``nx + 1`` columns) and ``T_{k+1} = At_k T_k + Bt_k E_k``.
+
+With the backward Lyapunov recursion ``P_N = Qt_N``, ``P_k = Qt_k + At_k^T P_{k+1} At_k``
+the condensed Hessian rows are (derived from ``sum_k T_k^T Qt_k T_k`` by telescoping)::
+
+    H[u_k, u_k]         = R_k + Bt_k^T P_{k+1} Bt_k
+    H[u_k, (xt_0, u_<k)] = (Bt_k^T P_{k+1} At_k + St_k) T_k
+
+so the work is ``O(N^2 nx^2 nu)`` (forward ``T`` recursion) plus ``O(N nx^3)``. The
+column of the constant gives the gradient, the ``dx_0`` columns the dependence on the
+initial state, which only enters in the feedback phase (initial value embedding).
+
+Two implementations with identical arithmetic: :func:`condense_sx` builds a CasADi SX
+function (structural zeros keep it ``O(N^2)``; fused with the stage functions and
+compiled it runs in microseconds for small problems), :class:`NumpyCondenser` works
+on preallocated arrays for long horizons where the SX expansion would be too large.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["CONDENSED_OUTPUTS", "NumpyCondenser", "condense_sx", "sx_condensing_ops"]
+
+CONDENSED_OUTPUTS = ("Huu", "Hux", "gu", "Gu", "Gx", "gc", "T")
+
+
+def sx_condensing_ops(N: int, nx: int, nu: int, ng: int, ng_e: int) -> int:
+    """Rough number of scalar multiply-adds of the condensing (to choose SX vs numpy)."""
+    a = nx + 1
+    forward = sum(a * a * (a + k * nu) for k in range(N))
+    backward = N * 2 * a**3
+    rows = sum(nu * a * (a + k * nu) for k in range(N))
+    cons = sum(ng * nx * (a + k * nu) for k in range(N)) + ng_e * nx * (a + N * nu)
+    return forward + backward + rows + cons
+
+
+def condense_sx(N: int, nx: int, nu: int, ng: int, ng_e: int) -> ca.Function:
+    """SX condensing function of the stage blocks (see module docstring).
+
+    Inputs: ``M (nx, N*(nx+nu+1))``, ``H (nw, N*nw)``, ``g (nw, N)``, ``C (ng, N*nw)``,
+    ``v (ng, N)``, ``H_e (nx, nx)``, ``g_e (nx,)``, ``C_e (ng_e, nx)``, ``v_e (ng_e,)``.
+    Outputs: ``Huu (N nu, N nu)``, ``Hux (N nu, nx)``, ``gu (N nu,)``, ``Gu (nr, N nu)``,
+    ``Gx (nr, nx)``, ``gc (nr,)`` with ``nr = N ng + ng_e`` (constraint rows
+    ``v + Gx dx_0 + Gu du``), and ``T ((N+1) nx, nx+1+N nu)`` (``dx_k`` from ``zt``).
+    """
+    nw = nx + nu
+    nzt = nx + 1 + N * nu
+    M = ca.SX.sym("M", nx, N * (nw + 1))
+    H = ca.SX.sym("H", nw, N * nw)
+    g = ca.SX.sym("g", nw, N)
+    C = ca.SX.sym("C", ng, N * nw)
+    v = ca.SX.sym("v", ng, N)
+    He = ca.SX.sym("H_e", nx, nx)
+    ge = ca.SX.sym("g_e", nx)
+    Ce = ca.SX.sym("C_e", ng_e, nx)
+    ve = ca.SX.sym("v_e", ng_e)
+
+    def pk(k: int) -> int:
+        return nx + 1 + k * nu
+
+    At, Bt = [], []
+    T = [ca.SX(nx + 1, nzt)]
+    T[0][:, : nx + 1] = ca.SX.eye(nx + 1)
+    for k in range(N):
+        Mk = M[:, k * (nw + 1) : (k + 1) * (nw + 1)]
+        A_aug = ca.SX(nx + 1, nx + 1)
+        A_aug[:nx, :nx] = Mk[:, :nx]
+        A_aug[:nx, nx] = Mk[:, nw]
+        A_aug[nx, nx] = 1
+        B_aug = ca.vertcat(Mk[:, nx:nw], ca.SX(1, nu))
+        At.append(A_aug)
+        Bt.append(B_aug)
+        Tn = A_aug @ T[k]
+        Tn[:, pk(k) : pk(k) + nu] = B_aug
+        T.append(Tn)
+
+    P = ca.blockcat([[He, ge], [ge.T, ca.SX(1, 1)]])
+    rows: list[ca.SX] = [None] * N  # type: ignore[list-item]
+    diag: list[ca.SX] = [None] * N  # type: ignore[list-item]
+    for k in reversed(range(N)):
+        Hk = H[:, k * nw : (k + 1) * nw]
+        gk = g[:, k]
+        Q, S, R = Hk[:nx, :nx], Hk[nx:, :nx], Hk[nx:, nx:]
+        q, r = gk[:nx], gk[nx:]
+        BtP = Bt[k].T @ P
+        K = BtP @ At[k] + ca.horzcat(S, r)
+        D = R + BtP @ Bt[k]
+        row = K @ T[k]
+        row[:, pk(k) : pk(k) + nu] = D
+        rows[k], diag[k] = row, D
+        P = ca.blockcat([[Q, q], [q.T, ca.SX(1, 1)]]) + At[k].T @ P @ At[k]
+    Hrows = ca.vertcat(*rows)
+    L = Hrows[:, nx + 1 :]
+    Huu = L + L.T - ca.diagcat(*diag)
+
+    grows = []
+    for k in range(N):
+        Ck = C[:, k * nw : (k + 1) * nw]
+        rk = Ck[:, :nx] @ T[k][:nx, :]
+        rk[:, pk(k) : pk(k) + nu] = Ck[:, nx:]
+        rk[:, nx] = rk[:, nx] + v[:, k]
+        grows.append(rk)
+    re = Ce @ T[N][:nx, :]
+    re[:, nx] = re[:, nx] + ve
+    grows.append(re)
+    G = ca.vertcat(*grows)
+    Tout = ca.vertcat(*[Tk[:nx, :] for Tk in T])
+    outs = [Huu, Hrows[:, :nx], Hrows[:, nx], G[:, nx + 1 :], G[:, :nx], G[:, nx], Tout]
+    return ca.Function(
+        "condense",
+        [M, H, g, C, v, He, ge, Ce, ve],
+        [ca.densify(o) for o in outs],
+        ["M", "H", "g", "C", "v", "H_e", "g_e", "C_e", "v_e"],
+        list(CONDENSED_OUTPUTS),
+    )
+
+
+class NumpyCondenser:
+    """The same condensing on preallocated numpy arrays (for long horizons).
+
+    Args:
+        N, nx, nu, ng, ng_e: dimensions (horizon, state, input, stage / terminal rows).
+
+    :meth:`__call__` takes the stage blocks as stacked arrays ``M (N, nx, nw+1)``,
+    ``H (N, nw, nw)``, ``g (N, nw)``, ``C (N, ng, nw)``, ``v (N, ng)`` and the terminal
+    ``H_e, g_e, C_e, v_e`` and returns a dict with the :data:`CONDENSED_OUTPUTS`.
+    Two Python-level loops of ``N`` iterations remain (forward ``T``, backward ``P``);
+    everything else is batched.
+    """
+
+    def __init__(self, N: int, nx: int, nu: int, ng: int, ng_e: int) -> None:
+        self.N, self.nx, self.nu, self.ng, self.ng_e = N, nx, nu, ng, ng_e
+        a = nx + 1
+        self.nzt = nzt = nx + 1 + N * nu
+        self.p = [nx + 1 + k * nu for k in range(N)]
+        self.T = np.zeros((N + 1, a, nzt))
+        self.T[0, :, :a] = np.eye(a)
+        self.T[:, nx, nx] = 1.0
+        self.At = np.zeros((N, a, a))
+        self.At[:, nx, nx] = 1.0
+        self.P = np.zeros((N + 1, a, a))
+        self.Qt = np.zeros((N, a, a))
+        self.St = np.zeros((N, nu, a))
+        self.Y = np.zeros((a, a))
+        k = np.arange(N)[:, None, None]
+        self._bk = np.broadcast_to(k, (N, nx, nu))
+        self._bi = np.broadcast_to(np.arange(nx)[None, :, None], (N, nx, nu))
+        self._bj = np.asarray(self.p)[:, None, None] + np.arange(nu)[None, None, :]
+        self._bj = np.broadcast_to(self._bj, (N, nx, nu))
+        self._ri = np.broadcast_to(np.arange(nu)[None, :, None], (N, nu, nu))
+        self._rj = np.broadcast_to(self._bj[:, :1, :], (N, nu, nu))
+        self._rk = np.broadcast_to(k, (N, nu, nu))
+        self._ci = np.broadcast_to(np.arange(ng)[None, :, None], (N, ng, nu))
+        self._cj = np.broadcast_to(self._bj[:, :1, :], (N, ng, nu))
+        self._ck = np.broadcast_to(k, (N, ng, nu))
+        blk = np.arange(N * nu).reshape(N, nu)
+        self._di = np.broadcast_to(blk[:, :, None], (N, nu, nu))
+        self._dj = np.broadcast_to(blk[:, None, :], (N, nu, nu))
+        self.Ge = np.zeros((ng_e, nzt))
+
+    def __call__(
+        self,
+        M: np.ndarray,
+        H: np.ndarray,
+        g: np.ndarray,
+        C: np.ndarray,
+        v: np.ndarray,
+        He: np.ndarray,
+        ge: np.ndarray,
+        Ce: np.ndarray,
+        ve: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        N, nx, nu = self.N, self.nx, self.nu
+        nw = nx + nu
+        At, T, P = self.At, self.T, self.P
+        At[:, :nx, :nx] = M[:, :, :nx]
+        At[:, :nx, nx] = M[:, :, nw]
+        T[self._bk + 1, self._bi, self._bj] = M[:, :, nx:nw]
+        for k, pk in enumerate(self.p):  # forward: T_{k+1} = At_k T_k (+ Bt_k E_k, set above)
+            np.matmul(At[k], T[k, :, :pk], out=T[k + 1, :, :pk])
+        Qt, St = self.Qt, self.St
+        Qt[:, :nx, :nx] = H[:, :nx, :nx]
+        Qt[:, :nx, nx] = g[:, :nx]
+        Qt[:, nx, :nx] = g[:, :nx]
+        St[:, :, :nx] = H[:, nx:, :nx]
+        St[:, :, nx] = g[:, nx:]
+        P[N, :nx, :nx] = He
+        P[N, :nx, nx] = ge
+        P[N, nx, :nx] = ge
+        Y = self.Y
+        for k in range(N - 1, -1, -1):  # backward Lyapunov recursion
+            np.matmul(P[k + 1], At[k], out=Y)
+            np.matmul(At[k].T, Y, out=P[k])
+            P[k] += Qt[k]
+        B = M[:, :, nx:nw]
+        BtP = np.matmul(B.transpose(0, 2, 1), P[1:, :nx, :])
+        K = np.matmul(BtP, At) + St
+        D = H[:, nx:, nx:] + np.matmul(BtP[:, :, :nx], B)
+        rows = np.matmul(K, T[:N])
+        rows[self._rk, self._ri, self._rj] = D
+        Hrows = rows.reshape(N * nu, self.nzt)
+        L = Hrows[:, nx + 1 :]
+        Huu = L + L.T
+        Huu[self._di, self._dj] -= D
+        Gs = np.matmul(C[:, :, :nx], T[:N, :nx, :])
+        Gs[self._ck, self._ci, self._cj] = C[:, :, nx:]
+        Gs[:, :, nx] += v
+        Ge = self.Ge
+        np.matmul(Ce, T[N, :nx, :], out=Ge)
+        Ge[:, nx] += ve
+        G = np.concatenate([Gs.reshape(N * self.ng, self.nzt), Ge])
+        return {
+            "Huu": Huu,
+            "Hux": Hrows[:, :nx],
+            "gu": Hrows[:, nx],
+            "Gu": G[:, nx + 1 :],
+            "Gx": G[:, :nx],
+            "gc": G[:, nx],
+            "T": T[:, :nx, :].reshape((N + 1) * nx, self.nzt),
+        }

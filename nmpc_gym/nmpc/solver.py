@@ -1,0 +1,718 @@
+"""Real-time iteration NMPC (thesis Algorithm 1, lines 1014-1054) with Gauss-Newton.
+
+:class:`RTISolver` keeps a primal iterate ``(X, U)`` of the multiple-shooting NLP
+(2.17) and per sampling instant
+
+* :meth:`RTISolver.prepare` — preparation phase: ERK4 sensitivities and the
+  Gauss-Newton blocks (2.56)-(2.57) of all ``N`` stages in *one* call of a mapped,
+  optionally compiled CasADi function evaluated into preallocated buffers, the
+  linearised constraints, and (for the condensed backends) full condensing (2.4.1);
+* :meth:`RTISolver.feedback` — feedback phase: insert ``x0`` (initial value
+  embedding: it only enters the QP through ``dx_0 = x0 - X_0``, eq. (2.36b)), solve
+  the QP, take the full step and shift the trajectory (thesis sec. 2.5).
+
+:meth:`RTISolver.solve` iterates prepare/feedback (SQP) to convergence. A failed QP,
+a NaN input or a NaN linearisation never raises: the result then carries the shifted
+previous solution's first input, clipped to the hard input bounds, with
+``fallback=True`` and a ``status`` saying what happened.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym.nmpc.codegen import compile_function
+from nmpc_gym.nmpc.condensing import CONDENSED_OUTPUTS, NumpyCondenser, condense_sx, sx_condensing_ops
+from nmpc_gym.nmpc.ocp import OCP
+from nmpc_gym.nmpc.qp import DAQPDense, OSQPDense, OSQPSparse, QPOutput, daqp_available
+from nmpc_gym.nmpc.stages import PREP_OUTPUTS, build_prep
+
+__all__ = ["QP_SOLVERS", "RTIResult", "RTISolver", "RTIStatus", "choose_qp_solver"]
+
+QP_SOLVERS = ("auto", "daqp_condensed", "osqp_condensed", "osqp_sparse")
+
+#: Largest condensing (multiply-adds, :func:`sx_condensing_ops`) done inside the CasADi
+#: function; above it the numpy condenser is used (the SX expansion and its C code grow
+#: as O(N^2) and compile times would leave the seconds range).
+SX_CONDENSING_LIMIT = {True: 30_000, False: 20_000}
+
+#: Quadratic regularisation added to every slack variable, so pure-L1 slacks keep the
+#: condensed Hessian positive definite (DAQP needs it). Far below any useful ``Z``; an
+#: L1 slack stays exactly zero whenever its constraint can be met.
+SLACK_REG = 1e-8
+
+
+class RTIStatus(str, Enum):
+    """Outcome of one RTI / SQP call (a ``str``, so ``result.status == "success"`` works)."""
+
+    SUCCESS = "success"
+    MAX_ITER = "max_iter"  # QP iteration cap, or SQP not converged in solve()
+    INFEASIBLE = "infeasible"  # QP (primal) infeasible
+    QP_FAILED = "qp_failed"  # QP solver error / non-finite QP solution
+    NAN_INPUT = "nan_input"  # x0 contained NaN or inf
+    NAN_LINEARIZATION = "nan_linearization"  # non-finite sensitivities / QP data
+
+    def __str__(self) -> str:
+        return self.value
+
+
+@dataclass
+class RTIResult:
+    """Result of :meth:`RTISolver.feedback`, :meth:`~RTISolver.step` or :meth:`~RTISolver.solve`.
+
+    Attributes:
+        u0: input to apply, always finite and inside ``[lbu, ubu]`` of stage 0.
+        x: predicted states ``(N+1, nx)`` (the new iterate, before the shift).
+        u: predicted inputs ``(N, nu)``.
+        sl, su: lower / upper slacks ``(N+1, ns_max)``, zero where a stage has fewer
+            soft constraints (stage 0 has no state bounds).
+        status: an :class:`RTIStatus`.
+        qp_iter: QP solver iterations (summed over SQP iterations in ``solve``).
+        sqp_iter: SQP iterations performed.
+        fallback: True if ``u0`` is the shifted previous solution, not a QP solution.
+        time_prep, time_feedback, time_qp, time_total: wall times in microseconds.
+        cost: NLP objective at the linearisation point (without slack penalties).
+    """
+
+    u0: np.ndarray
+    x: np.ndarray
+    u: np.ndarray
+    sl: np.ndarray
+    su: np.ndarray
+    status: RTIStatus
+    qp_iter: int = 0
+    sqp_iter: int = 0
+    fallback: bool = False
+    time_prep: float = 0.0
+    time_feedback: float = 0.0
+    time_qp: float = 0.0
+    time_total: float = 0.0
+    cost: float = float("nan")
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def choose_qp_solver(ocp: OCP) -> str:
+    """The ``"auto"`` rule (measurements in ``benchmarks/rti.py`` on a 2-core EPYC).
+
+    Condensing + DAQP was the fastest robust backend on every problem measured
+    (Pendubot OCP 4.1 and Crazyflie OCP 5.1 for N = 10..50): its cost grows as
+    ``(N nu)^3`` but OSQP needs a KKT refactorisation per RTI (the sensitivities
+    change) and many ADMM iterations for tight tolerances. Without DAQP, condensed
+    OSQP is used while the condensed QP is small (``N nu <= 60``), sparse OSQP above.
+    """
+    if daqp_available():
+        return "daqp_condensed"
+    return "osqp_condensed" if ocp.N * ocp.nu <= 60 else "osqp_sparse"
+
+
+class RTISolver:
+    """Gauss-Newton RTI / SQP solver of an :class:`~nmpc_gym.nmpc.OCP`.
+
+    Args:
+        ocp: the problem.
+        qp_solver: one of :data:`QP_SOLVERS`; ``"auto"`` uses :func:`choose_qp_solver`.
+        codegen: compile the preparation function to C (cached, see
+            :mod:`nmpc_gym.nmpc.codegen`); falls back to the CasADi VM with a warning.
+        condensing: ``"auto"``, ``"casadi"`` (condensing inside the compiled
+            preparation function) or ``"numpy"`` (structure-exploiting numpy).
+        shift: shift the iterate after every feedback (warm start, thesis sec. 2.5).
+        qp_options: options of the QP backend (OSQP settings, or DAQP ``iter_limit``,
+            ``primal_tol``, ``dual_tol``).
+
+    Example:
+        >>> from nmpc_gym.nmpc import pendubot_ocp
+        >>> solver = RTISolver(pendubot_ocp(), codegen=False)
+        >>> res = solver.step([0.05, 0.0, 0.0, 0.0])
+        >>> str(res.status), bool(abs(res.u0[0]) <= 0.4)
+        ('success', True)
+    """
+
+    def __init__(
+        self,
+        ocp: OCP,
+        qp_solver: str = "auto",
+        codegen: bool = True,
+        condensing: str = "auto",
+        shift: bool = True,
+        qp_options: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(ocp, OCP):
+            raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
+        if qp_solver not in QP_SOLVERS:
+            raise ValueError(f"RTISolver.qp_solver: expected one of {QP_SOLVERS}, got {qp_solver!r}")
+        if condensing not in ("auto", "casadi", "numpy"):
+            raise ValueError(
+                f"RTISolver.condensing: expected 'auto', 'casadi' or 'numpy', got {condensing!r}"
+            )
+        if qp_solver == "daqp_condensed" and not daqp_available():
+            raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
+        self.ocp = ocp
+        self.qp_solver = choose_qp_solver(ocp) if qp_solver == "auto" else qp_solver
+        self.condensed = self.qp_solver != "osqp_sparse"
+        self.shift = bool(shift)
+        N, nx, nu = ocp.N, ocp.nx, ocp.nu
+        self.N, self.nx, self.nu = N, nx, nu
+        nbx = ocp.nbx
+        self.ng = ng = nbx + ocp.nh
+        self.ng_e = ng_e = nbx + ocp.nh_e
+
+        # -- preparation function: mapped stages (+ condensing), compiled -------------------
+        ops = sx_condensing_ops(N, nx, nu, ng, ng_e)
+        if condensing == "auto":
+            condensing = "casadi" if ops <= SX_CONDENSING_LIMIT[bool(codegen)] else "numpy"
+        self.condensing = condensing if self.condensed else "none"
+        condenser = condense_sx(N, nx, nu, ng, ng_e) if self.condensing == "casadi" else None
+        prep = build_prep(ocp, condenser)
+        self.compile_time = 0.0
+        self.compiled = False
+        if codegen:
+            prep, self.compile_time, self.compiled = compile_function(prep)
+        self._prep = BufferedFunction(prep)
+        names = list(PREP_OUTPUTS) + (list(CONDENSED_OUTPUTS) if condenser is not None else [])
+        out = dict(zip(names, self._prep.res, strict=True))
+        nw = nx + nu
+        self._M = _stack(out["M"], N, nx, nw + 1)
+        self._H = _stack(out["H"], N, nw, nw)
+        self._g = out["g"].reshape(nw, N, order="F").T if N > 1 else out["g"].reshape(1, nw)
+        self._C = _stack(out["C"], N, ng, nw)
+        self._v = out["v"].reshape(ng, N, order="F").T
+        self._He, self._ge = out["H_e"].reshape(nx, nx, order="F"), out["g_e"]
+        self._Ce, self._ve = out["C_e"].reshape(ng_e, nx, order="F"), out["v_e"].reshape(ng_e)
+        self._cost, self._cost_e = out["cost"], out["cost_e"]
+        self._cond_out = {k: out[k] for k in CONDENSED_OUTPUTS} if condenser is not None else None
+        if self._cond_out is not None:
+            self._cond_out["gu"] = self._cond_out["gu"].reshape(-1)
+            self._cond_out["gc"] = self._cond_out["gc"].reshape(-1)
+        self._np_condenser = NumpyCondenser(N, nx, nu, ng, ng_e) if self.condensing == "numpy" else None
+
+        # -- run-time data live directly in the argument buffers of ``prep`` ---------------
+        a = dict(zip(("X", "U", "P", "Yref", "Yref_e", "W", "W_e", "DT"), self._prep.args, strict=True))
+        self._X, self._U, self._P = _mat(a["X"], nx, N + 1), _mat(a["U"], nu, N), _mat(a["P"], ocp.n_p, N + 1)
+        self._Yref, self._Yref_e = _mat(a["Yref"], ocp.ny, N), a["Yref_e"].reshape(-1)
+        self._Wst, self._We = _mat(a["W"], ocp.ny, N * ocp.ny), _mat(a["W_e"], ocp.ny_e, ocp.ny_e)
+        self._X_flat = self._prep._flat_args[0]
+        self._U_flat = self._prep._flat_args[1]
+        self._DT = a["DT"].reshape(-1)
+        self._DT[:] = ocp.dt
+        self._Yref[:] = ocp.yref.T
+        self._Yref_e[:] = ocp.yref_e
+        self._P[:] = ocp.p.T
+        for k in range(N):
+            self._Wst[:, k * ocp.ny : (k + 1) * ocp.ny] = ocp.W
+        self._We[:] = ocp.W_e
+
+        # -- bounds and rows ---------------------------------------------------------------
+        self._lbu_flat = np.tile(ocp.lbu, N)
+        self._ubu_flat = np.tile(ocp.ubu, N)
+        self.lbu = self._lbu_flat.reshape(N, nu)  # views: set() writes through
+        self.ubu = self._ubu_flat.reshape(N, nu)
+        self._lg = np.concatenate([np.tile(np.concatenate([ocp.lbx, ocp.lh]), N), ocp.lbx, ocp.lh_e])
+        self._ug = np.concatenate([np.tile(np.concatenate([ocp.ubx, ocp.uh]), N), ocp.ubx, ocp.uh_e])
+        rows, soft, wts = [], [], []  # (stage, row) of QP rows; soft: index into rows
+        for k, j, w in ocp.constraint_rows():
+            if w is not None:
+                soft.append(len(rows))
+                wts.append(w)
+            rows.append((k, j))
+        self._rows = rows
+        self._row_idx = np.array([k * ng + j for k, j in rows], dtype=int)
+        # all rows but the stage-0 state bounds: a contiguous block of the stacked rows
+        assert np.array_equal(self._row_idx, np.arange(nbx, N * ng + ng_e))
+        self._rs = slice(nbx, N * ng + ng_e)
+        self._soft = np.array(soft, dtype=int)
+        self._lgA = self._lg[self._rs]  # views: set() writes through
+        self._ugA = self._ug[self._rs]
+        wts_arr = np.array(wts, dtype=float).reshape(-1, 4)
+        self._Zl, self._Zu, self._zl, self._zu = (wts_arr[:, i].copy() for i in range(4))
+        self._soft_stage = np.array([rows[i][0] for i in soft], dtype=int)
+        ns_max = max(len(ocp.Zl), len(ocp.Zl_e), 1) if len(soft) else 0
+        self._soft_col = np.zeros(len(soft), dtype=int)
+        for stage in range(N + 1):
+            sel = np.nonzero(self._soft_stage == stage)[0]
+            self._soft_col[sel] = np.arange(sel.size)
+        self._ns_max = ns_max
+        nsr = len(soft)
+        self._nsr = nsr
+        nU = N * nu
+        self._nU = nU
+
+        # -- QP backend ----------------------------------------------------------------------
+        qp_options = dict(qp_options or {})
+        if self.qp_solver == "osqp_sparse":
+            self._backend: Any = OSQPSparse(
+                N, nx, nu, rows, ng, ng_e, soft, self._Zl + SLACK_REG, self._Zu + SLACK_REG, **qp_options
+            )
+        elif self.qp_solver == "daqp_condensed":
+            self._backend = DAQPDense(**qp_options)
+        else:
+            self._backend = OSQPDense(**qp_options)
+        if self.condensed:
+            nv = nU + 2 * nsr
+            self._Hqp = np.zeros((nv, nv))
+            idx = np.arange(nU, nv)
+            self._Hqp[idx, idx] = np.concatenate([self._Zl, self._Zu]) + SLACK_REG
+            nr = len(rows)
+            self._Aqp = np.zeros((nr, nv))
+            self._Aqp[self._soft, nU + np.arange(nsr)] = 1.0
+            self._Aqp[self._soft, nU + nsr + np.arange(nsr)] = -1.0
+            self._fqp = np.zeros(nv)
+            self._fqp[nU:] = np.concatenate([self._zl, self._zu])
+            self._lo = np.concatenate([np.zeros(nv), np.zeros(nr)])
+            self._hi = np.concatenate([np.zeros(nU), np.full(2 * nsr, np.inf), np.zeros(nr)])
+            self._tmp_u = np.zeros(nU)
+            self._tmp_r = np.zeros(nr)
+            self._zt = np.zeros(nx + 1 + nU)
+            self._zt[nx] = 1.0
+
+        self._prepared = False
+        self._initialized = False
+        self._time_prep = 0.0
+        self.reset()
+
+    # ------------------------------------------------------------------------ state
+    @property
+    def X(self) -> np.ndarray:
+        """Current state iterate ``(N+1, nx)`` (a copy)."""
+        return self._X.T.copy()
+
+    @property
+    def U(self) -> np.ndarray:
+        """Current input iterate ``(N, nu)`` (a copy)."""
+        return self._U.T.copy()
+
+    def reset(self, x0: Any = None, u: Any = None) -> None:
+        """Reset the iterate to a constant trajectory ``x0`` (default 0) and input ``u``.
+
+        ``u`` defaults to the input reference (for the default outputs ``y = (x, u)``)
+        clipped to the bounds, else to ``clip(0, lbu, ubu)``.
+        """
+        ocp = self.ocp
+        x = np.zeros(self.nx) if x0 is None else self._check_vec("x0", x0, self.nx)
+        if u is None:
+            if ocp.cost_y_expr is None:
+                u = np.clip(ocp.yref[0, self.nx :], ocp.lbu, ocp.ubu)
+            else:
+                u = np.clip(np.zeros(self.nu), ocp.lbu, ocp.ubu)
+        u = self._check_vec("u", u, self.nu)
+        self._X[:] = x[:, None]
+        self._U[:] = u[:, None]
+        self._prepared = False
+        self._initialized = x0 is not None
+
+    def init_trajectory(self, X: Any, U: Any) -> None:
+        """Initial guess from a given trajectory (e.g. a policy rollout).
+
+        Args:
+            X: states ``(N+1, nx)``.
+            U: inputs ``(N, nu)``.
+        """
+        X = _check_array("X", X, (self.N + 1, self.nx))
+        U = _check_array("U", U, (self.N, self.nu))
+        self._X[:] = X.T
+        self._U[:] = U.T
+        self._prepared = False
+        self._initialized = True
+
+    # ------------------------------------------------------------------------ setters
+    def set(self, stage: int, field: str, value: Any) -> None:
+        """Set a stage-wise quantity (acados ``solver.set``).
+
+        Fields: ``"yref"`` (stage ``0..N-1``, or ``N`` for ``yref_e``), ``"p"``
+        (``0..N``), ``"W"`` (``0..N-1``), ``"lbu"``/``"ubu"`` (``0..N-1``),
+        ``"lbx"``/``"ubx"`` (``1..N``), ``"lh"``/``"uh"`` (``0..N-1``),
+        ``"lh_e"``/``"uh_e"`` (``N``), ``"x"`` (``0..N``) and ``"u"`` (``0..N-1``) of
+        the iterate.
+
+        Raises:
+            ValueError: unknown field, stage out of range, wrong shape, NaN, or
+                bounds with ``lb > ub``.
+        """
+        ocp, N = self.ocp, self.N
+        if not isinstance(stage, (int, np.integer)):
+            raise ValueError(f"RTISolver.set: stage must be an integer, got {stage!r}")
+        stage = int(stage)
+
+        def need(lo: int, hi: int) -> None:
+            if not lo <= stage <= hi:
+                raise ValueError(f"RTISolver.set({field!r}): stage must be in [{lo}, {hi}], got {stage}")
+
+        if field == "yref":
+            need(0, N)
+            if stage == N:
+                self._Yref_e[:] = self._check_vec("yref_e", value, ocp.ny_e)
+            else:
+                self._Yref[:, stage] = self._check_vec("yref", value, ocp.ny)
+        elif field == "p":
+            need(0, N)
+            self._P[:, stage] = self._check_vec("p", value, ocp.n_p)
+        elif field == "W":
+            need(0, N - 1)
+            Wk = _check_array("W", value, (ocp.ny, ocp.ny))
+            if np.linalg.eigvalsh(0.5 * (Wk + Wk.T)).min() < -1e-10 * max(1.0, np.abs(Wk).max()):
+                raise ValueError("RTISolver.set('W'): must be positive semidefinite")
+            self._Wst[:, stage * ocp.ny : (stage + 1) * ocp.ny] = 0.5 * (Wk + Wk.T)
+        elif field in ("lbu", "ubu"):
+            need(0, N - 1)
+            vec = self._check_vec(field, value, self.nu, allow_inf=True)
+            lb = vec if field == "lbu" else self.lbu[stage]
+            ub = vec if field == "ubu" else self.ubu[stage]
+            if np.any(lb > ub):
+                raise ValueError(f"RTISolver.set({field!r}): infeasible bounds, lbu > ubu at stage {stage}")
+            getattr(self, field)[stage] = vec
+        elif field in ("lbx", "ubx", "lh", "uh", "lh_e", "uh_e"):
+            terminal = field.endswith("_e")
+            if field in ("lbx", "ubx"):
+                need(1, N)
+                n, off = ocp.nbx, 0
+            else:
+                if terminal:
+                    need(N, N)
+                else:
+                    need(0, N - 1)
+                n, off = (ocp.nh_e if terminal else ocp.nh), ocp.nbx
+            vec = self._check_vec(field, value, n, allow_inf=True)
+            sl = slice(stage * self.ng + off, stage * self.ng + off + n)
+            target = self._lg if field.startswith("l") else self._ug
+            other = self._ug if field.startswith("l") else self._lg
+            lo, hi = (vec, other[sl]) if field.startswith("l") else (other[sl], vec)
+            if np.any(lo > hi):
+                raise ValueError(f"RTISolver.set({field!r}): infeasible bounds (lower > upper) at stage {stage}")
+            target[sl] = vec
+        elif field == "x":
+            need(0, N)
+            self._X[:, stage] = self._check_vec("x", value, self.nx)
+            self._prepared = False
+        elif field == "u":
+            need(0, N - 1)
+            self._U[:, stage] = self._check_vec("u", value, self.nu)
+            self._prepared = False
+        else:
+            raise ValueError(
+                f"RTISolver.set: unknown field {field!r}; expected one of yref, p, W, lbu, ubu, "
+                "lbx, ubx, lh, uh, lh_e, uh_e, x, u"
+            )
+        if field in ("yref", "p", "W"):
+            self._prepared = False
+
+    def set_reference(self, yref: Any, yref_e: Any = None) -> None:
+        """Set all stage references ``yref (N, ny)`` (and ``yref_e (ny_e,)``) at once."""
+        yref = _check_array("yref", yref, (self.N, self.ocp.ny))
+        self._Yref[:] = yref.T
+        if yref_e is not None:
+            self._Yref_e[:] = self._check_vec("yref_e", yref_e, self.ocp.ny_e)
+        self._prepared = False
+
+    def set_params(self, p: Any) -> None:
+        """Set the parameters of all stages, ``p (N+1, n_p)`` or ``(n_p,)`` for all."""
+        arr = np.asarray(p, dtype=float)
+        if arr.ndim <= 1 and arr.size == self.ocp.n_p:
+            arr = np.tile(arr.reshape(1, -1), (self.N + 1, 1))
+        self._P[:] = _check_array("p", arr, (self.N + 1, self.ocp.n_p)).T
+        self._prepared = False
+
+    # ------------------------------------------------------------------------ phases
+    def prepare(self) -> float:
+        """Preparation phase (Algorithm 1, steps 1-5): returns its duration in microseconds."""
+        t0 = time.perf_counter()
+        self._prep.eval()
+        if self.condensed:
+            if self._np_condenser is not None:
+                c = self._np_condenser(
+                    self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve
+                )
+            else:
+                c = self._cond_out
+            self._c = c
+            nU = self._nU
+            self._Hqp[:nU, :nU] = c["Huu"]
+            rs = self._rs
+            self._Aqp[:, :nU] = c["Gu"][rs]
+            self._GxA, self._gcA = c["Gx"][rs], c["gc"][rs]
+            self._finite = _finite(c["Huu"]) and _finite(c["T"]) and _finite(self._Aqp) and _finite(c["gc"]) and _finite(c["gu"])
+        else:
+            self._finite = _finite(self._M) and _finite(self._H) and _finite(self._g) and _finite(self._C)
+        self._prepared = True
+        self._time_prep = (time.perf_counter() - t0) * 1e6
+        return self._time_prep
+
+    def feedback(self, x0: Any, shift: bool | None = None) -> RTIResult:
+        """Feedback phase (Algorithm 1): embed ``x0``, solve the QP, full step, shift.
+
+        Args:
+            x0: current state estimate ``(nx,)``. NaN/inf gives a fallback result.
+            shift: override the solver's ``shift`` setting for this call.
+
+        Raises:
+            ValueError: if ``x0`` has the wrong shape (NaN does *not* raise).
+        """
+        t0 = time.perf_counter()
+        x0 = _as_state(x0, self.nx)
+        if not _finite(x0):
+            return self._fallback(RTIStatus.NAN_INPUT, t0, 0.0, 0, shift)
+        if not self._initialized:
+            self.reset(x0)
+        if not self._prepared:
+            self.prepare()
+        status, dx, dv, iters, tqp = self._qp_step(x0)
+        if status != RTIStatus.SUCCESS:
+            return self._fallback(status, t0, tqp, iters, shift)
+        res = self._apply(dx, dv, x0)
+        res.qp_iter, res.sqp_iter, res.time_qp = iters, 1, tqp
+        self._finish(res, t0, shift)
+        return res
+
+    def step(self, x0: Any) -> RTIResult:
+        """One RTI: :meth:`prepare` then :meth:`feedback` (times of both in the result)."""
+        t0 = time.perf_counter()
+        x0a = _as_state(x0, self.nx)
+        if not self._initialized and np.all(np.isfinite(x0a)):
+            self.reset(x0a)
+        tp = self.prepare()
+        res = self.feedback(x0a)
+        res.time_prep = tp
+        res.time_total = (time.perf_counter() - t0) * 1e6
+        return res
+
+    def solve(
+        self, x0: Any, tol: float = 1e-10, max_iter: int = 200, line_search: bool = False
+    ) -> RTIResult:
+        """Gauss-Newton SQP to convergence (no shift).
+
+        Full steps by default (local convergence from a good guess, e.g. a shifted
+        solution or a rollout); ``line_search=True`` backtracks on the exact-penalty
+        merit function (cost + slack penalties + ``mu`` times the L1 norm of the
+        defects and hard-constraint violations, ``mu`` from the cost gradient) — more
+        robust from poor guesses, slower. RTI steps (:meth:`feedback`) are always full.
+        Converged when the infinity norm of the full step ``(dx, du, slacks)`` drops
+        below ``tol``; otherwise ``status == "max_iter"`` (the iterate is kept).
+        """
+        t0 = time.perf_counter()
+        x0 = _as_state(x0, self.nx)
+        if not np.all(np.isfinite(x0)):
+            return self._fallback(RTIStatus.NAN_INPUT, t0, 0.0, 0, False)
+        if not self._initialized:
+            self.reset(x0)
+        iters = 0
+        tqp_sum = 0.0
+        tprep = 0.0
+        res = None
+        step = np.inf
+        for it in range(1, max_iter + 1):
+            tprep += self.prepare()
+            status, dx, dv, qi, tqp = self._qp_step(x0)
+            iters += qi
+            tqp_sum += tqp
+            if status != RTIStatus.SUCCESS:
+                return self._fallback(status, t0, tqp_sum, iters, False)
+            sl_prev = None if res is None else (res.sl, res.su)
+            alpha = self._line_search(dx, dv, x0) if line_search else 1.0
+            res = self._apply(alpha * dx, alpha * dv, x0, slacks=dv)
+            step = max(np.abs(dx).max(), np.abs(dv[: self._nU]).max() if self._nU else 0.0)
+            if sl_prev is not None:
+                step = max(step, np.abs(res.sl - sl_prev[0]).max(initial=0.0), np.abs(res.su - sl_prev[1]).max(initial=0.0))
+            if step < tol and alpha == 1.0:
+                break
+        assert res is not None
+        res.qp_iter, res.sqp_iter, res.time_qp, res.time_prep = iters, it, tqp_sum, tprep
+        res.status = RTIStatus.SUCCESS if step < tol else RTIStatus.MAX_ITER
+        res.info["step_norm"] = step
+        self._prepared = False
+        res.time_total = (time.perf_counter() - t0) * 1e6
+        res.time_feedback = res.time_total - tprep
+        return res
+
+    # ------------------------------------------------------------------------ internals
+    def _qp_step(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
+        if not self._finite:
+            return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
+        N, nU = self.N, self._nU
+        dx0 = x0 - self._X[:, 0]
+        if self.condensed:
+            c = self._c
+            nv = self._Hqp.shape[0]
+            lo, hi, f = self._lo, self._hi, self._fqp
+            np.subtract(self._lbu_flat, self._U_flat, out=lo[:nU])
+            np.subtract(self._ubu_flat, self._U_flat, out=hi[:nU])
+            np.matmul(c["Hux"], dx0, out=self._tmp_u)
+            np.add(c["gu"], self._tmp_u, out=f[:nU])
+            off = self._tmp_r
+            np.matmul(self._GxA, dx0, out=off)
+            off += self._gcA
+            np.subtract(self._lgA, off, out=lo[nv:])
+            np.subtract(self._ugA, off, out=hi[nv:])
+            t1 = time.perf_counter()
+            out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
+            tqp = (time.perf_counter() - t1) * 1e6
+            if out.status != "success" or out.v is None:
+                return _map_status(out.status), None, None, out.iters, tqp
+            zt = self._zt
+            zt[: self.nx] = dx0
+            zt[self.nx + 1 :] = out.v[:nU]
+            dx = c["T"] @ zt
+            dv = out.v
+        else:
+            ri = self._rs
+            vv = np.concatenate([self._v.reshape(-1), self._ve])
+            lg = self._lg[ri] - vv[ri]
+            ug = self._ug[ri] - vv[ri]
+            lbdu = self.lbu - self._U.T
+            ubdu = self.ubu - self._U.T
+            t1 = time.perf_counter()
+            out = self._backend.solve(
+                self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve,
+                dx0, lbdu, ubdu, lg, ug, self._zl, self._zu,
+            )
+            tqp = (time.perf_counter() - t1) * 1e6
+            if out.status != "success" or out.v is None:
+                return _map_status(out.status), None, None, out.iters, tqp
+            dx, dv = out.dx, out.v
+        if not (_finite(dx) and _finite(dv)):
+            return RTIStatus.QP_FAILED, None, None, out.iters, tqp
+        return RTIStatus.SUCCESS, dx, dv, out.iters, tqp
+
+    def _merit(self, x0: np.ndarray, mu: float) -> float:
+        """Exact-penalty merit of the current iterate (evaluates the stage functions)."""
+        self._prep.eval()
+        nw = self.nx + self.nu
+        phi = float(self._cost.sum() + self._cost_e.sum())
+        phi += mu * (np.abs(self._M[:, :, nw]).sum() + np.abs(self._X[:, 0] - x0).sum())
+        vals = np.concatenate([self._v.reshape(-1), self._ve])[self._rs]
+        lo = np.maximum(self._lgA - vals, 0.0)
+        hi = np.maximum(vals - self._ugA, 0.0)
+        soft = np.zeros(lo.size, dtype=bool)
+        soft[self._soft] = True
+        phi += mu * (lo[~soft].sum() + hi[~soft].sum())
+        ls, us = lo[self._soft], hi[self._soft]
+        phi += float(0.5 * self._Zl @ ls**2 + self._zl @ ls + 0.5 * self._Zu @ us**2 + self._zu @ us)
+        return phi
+
+    def _line_search(self, dx: np.ndarray, dv: np.ndarray, x0: np.ndarray) -> float:
+        """Backtracking (halving) until the merit decreases; returns the step length."""
+        mu = 10.0 * max(1.0, float(np.abs(self._g).max()), float(np.abs(self._ge).max()))
+        X0, U0 = self._X.copy(), self._U.copy()
+        phi0 = self._merit(x0, mu)
+        alpha = 1.0
+        for _ in range(20):
+            self._X_flat[:] = X0.reshape(-1, order="F") + alpha * dx.reshape(-1)
+            self._U_flat[:] = U0.reshape(-1, order="F") + alpha * dv[: self._nU]
+            if self._merit(x0, mu) < phi0 or alpha < 1e-4:
+                break
+            alpha *= 0.5
+        self._X[:] = X0
+        self._U[:] = U0
+        return alpha
+
+    def _apply(self, dx: np.ndarray, dv: np.ndarray, x0: np.ndarray, slacks: np.ndarray | None = None) -> RTIResult:
+        N, nu, nU, nsr = self.N, self.nu, self._nU, self._nsr
+        cost = float(self._cost.sum() + self._cost_e.sum())
+        self._X_flat += dx.reshape(-1)
+        if slacks is None:
+            self._X[:, 0] = x0  # exact after the embedding step (removes round-off)
+        self._U_flat += dv[:nU]
+        dv = dv if slacks is None else slacks
+        sl = np.zeros((N + 1, self._ns_max))
+        su = np.zeros((N + 1, self._ns_max))
+        if nsr:
+            sl[self._soft_stage, self._soft_col] = np.maximum(dv[nU : nU + nsr], 0.0)
+            su[self._soft_stage, self._soft_col] = np.maximum(dv[nU + nsr :], 0.0)
+        self._prepared = False
+        u0 = np.clip(self._U[:, 0], self.lbu[0], self.ubu[0])
+        return RTIResult(
+            u0=u0, x=self._X.T.copy(), u=self._U.T.copy(), sl=sl, su=su,
+            status=RTIStatus.SUCCESS, cost=cost,
+        )
+
+    def _finish(self, res: RTIResult, t0: float, shift: bool | None) -> None:
+        if self.shift if shift is None else shift:
+            self._shift()
+        res.time_prep = self._time_prep
+        res.time_feedback = (time.perf_counter() - t0) * 1e6
+        res.time_total = res.time_feedback
+
+    def _shift(self) -> None:
+        """Shift initialisation (thesis sec. 2.5): drop stage 0, repeat the last node."""
+        self._X[:, :-1] = self._X[:, 1:]
+        self._U[:, :-1] = self._U[:, 1:]
+        self._prepared = False
+
+    def _fallback(self, status: RTIStatus, t0: float, tqp: float, iters: int, shift: bool | None) -> RTIResult:
+        """Never crash: the current iterate (= shifted previous solution) gives ``u0``."""
+        if not (np.all(np.isfinite(self._X)) and np.all(np.isfinite(self._U))):
+            x_ok = self._X[:, 0] if np.all(np.isfinite(self._X[:, 0])) else None
+            self.reset(x_ok)
+        lb, ub = self.lbu[0], self.ubu[0]
+        u0 = np.clip(self._U[:, 0], lb, ub)
+        u0 = np.where(np.isfinite(u0), u0, np.clip(0.0, lb, ub))
+        n = self._ns_max
+        res = RTIResult(
+            u0=u0, x=self._X.T.copy(), u=self._U.T.copy(),
+            sl=np.zeros((self.N + 1, n)), su=np.zeros((self.N + 1, n)),
+            status=status, qp_iter=iters, fallback=True, time_qp=tqp,
+        )
+        self._finish(res, t0, shift)
+        return res
+
+    def _check_vec(self, name: str, value: Any, n: int, allow_inf: bool = False) -> np.ndarray:
+        try:
+            arr = np.asarray(value, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"RTISolver: {name} must be numeric, got {value!r}") from exc
+        if arr.size != n:
+            raise ValueError(f"RTISolver: {name} must have length {n}, got shape {np.shape(value)}")
+        if np.any(np.isnan(arr)) or (not allow_inf and not np.all(np.isfinite(arr))):
+            raise ValueError(f"RTISolver: {name} must be {'not NaN' if allow_inf else 'finite'}")
+        return arr
+
+
+def _finite(a: np.ndarray) -> bool:
+    """All entries finite (one reduction; a sum overflowing 1e308 counts as non-finite)."""
+    return math.isfinite(np.add.reduce(a, axis=None))
+
+
+def _map_status(status: str) -> RTIStatus:
+    return {
+        "max_iter": RTIStatus.MAX_ITER,
+        "infeasible": RTIStatus.INFEASIBLE,
+    }.get(status, RTIStatus.QP_FAILED)
+
+
+def _as_state(x0: Any, nx: int) -> np.ndarray:
+    try:
+        arr = np.asarray(x0, dtype=float).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"RTISolver: x0 must be {nx} numbers, got {x0!r}") from exc
+    if arr.size != nx:
+        raise ValueError(f"RTISolver: x0 must have length nx={nx}, got shape {np.shape(x0)}")
+    return arr
+
+
+def _check_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"RTISolver: {name} must be numeric") from exc
+    if arr.shape != shape:
+        raise ValueError(f"RTISolver: {name} must have shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"RTISolver: {name} must be finite")
+    return arr
+
+
+def _stack(buf: np.ndarray, N: int, rows: int, cols: int) -> np.ndarray:
+    """View a Fortran ``(rows, N*cols)`` buffer as ``(N, rows, cols)`` without copying."""
+    return buf.reshape(rows, cols, N, order="F").transpose(2, 0, 1)
+
+
+def _mat(buf: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    return buf.reshape(rows, cols, order="F")
+
+
+warnings.filterwarnings("default", category=RuntimeWarning, module="nmpc_gym")
