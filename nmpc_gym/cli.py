@@ -26,6 +26,12 @@ def _train(args: argparse.Namespace, rest: list[str]) -> int:
     return int(train_main(rest) or 0)
 
 
+def _swingup(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.swingup import main as swingup_main
+
+    return int(swingup_main(rest) or 0)
+
+
 def _bench(args: argparse.Namespace, rest: list[str]) -> int:
     root = Path(__file__).resolve().parent.parent / "benchmarks"
     script = root / f"{args.name}.py"
@@ -51,15 +57,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=5)
     p.set_defaults(func=_demo)
 
+    p = sub.add_parser(
+        "swingup", help="thesis ch. 4: Pendubot swing-up, DDPG + NMPC filter + LQR", add_help=False
+    )
+    p.set_defaults(func=_swingup, forward=True)
+
     p = sub.add_parser("train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False)
-    p.set_defaults(func=_train)
+    p.set_defaults(func=_train, forward=True)
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)")
     p.add_argument("name")
-    p.set_defaults(func=_bench)
+    p.set_defaults(func=_bench, forward=True)
 
     args, rest = parser.parse_known_args(argv)
-    if rest and args.command not in ("train", "bench"):
+    if rest and not getattr(args, "forward", False):  # only forwarding commands take extra args
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     return int(args.func(args, rest) or 0)
 

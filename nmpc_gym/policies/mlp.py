@@ -1,0 +1,727 @@
+"""Reference policies evaluated in pure numpy, and adapters for any policy object.
+
+A safety filter rolls the reference policy out on the model over its horizon every
+control step, so the policy must be cheap: an SB3 ``predict()`` costs ~100-150 us
+(torch dispatch, tensor conversion), a 10-step rollout through it over a
+millisecond. :class:`ReferencePolicy` therefore extracts the weights of an SB3
+TD3/DDPG actor (``Linear -> act -> ... -> Linear -> tanh``) into numpy, folds the
+biases into the matrices, preallocates every buffer, and maps the ``tanh`` output
+straight to the physical action range:
+
+* SB3's TD3/DDPG actor ends in ``tanh`` (``squash_output=True``), and ``predict``
+  rescales ``[-1, 1]`` to the *model's* action space (``unscale_action``);
+* the training script (:func:`nmpc_gym.train.make_train_env`) wraps the env in
+  ``RescaleAction(env, -1, 1)``, which maps ``a`` back to
+  ``low + (a + 1) / 2 (high - low)`` in N m.
+
+Both affine maps compose to ``u = low + (tanh(.) + 1) / 2 (high - low)`` with the
+*physical* bounds ``low, high``, whatever the model's action space was.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym.models.base import Model
+
+__all__ = [
+    "CallablePolicy",
+    "PendubotObservation",
+    "ReferencePolicy",
+    "as_policy",
+    "observation_for",
+]
+
+
+class PendubotObservation:
+    """Raw Pendubot state ``(q1, q2, dq1, dq2)`` -> the ``PendubotEnv`` observation.
+
+    ``(cos q1, sin q1, cos q2, sin q2, dq1, dq2)`` with the velocities clipped to
+    ``+-vel_max`` (the env's ``VEL_OBS_MAX``), float32 like the env.
+
+    Args:
+        vel_max: velocity clip [rad/s].
+    """
+
+    size = 6
+
+    def __init__(self, vel_max: float = 100.0) -> None:
+        self.vel_max = float(vel_max)
+
+    def __call__(self, x: Sequence[float] | np.ndarray, dtype: Any = np.float32) -> np.ndarray:
+        out = np.empty(6, dtype=np.float64)
+        self.into(np.asarray(x, dtype=float).ravel(), out)
+        return out.astype(dtype, copy=False)
+
+    def symbolic(self, x: Any) -> Any:
+        """The same map on a CasADi symbol (for rollouts compiled with ERK4)."""
+        import casadi as ca
+
+        vm = self.vel_max
+        return ca.vertcat(
+            ca.cos(x[0]),
+            ca.sin(x[0]),
+            ca.cos(x[1]),
+            ca.sin(x[1]),
+            ca.fmin(ca.fmax(x[2], -vm), vm),
+            ca.fmin(ca.fmax(x[3], -vm), vm),
+        )
+
+    def into(self, x: np.ndarray, out: np.ndarray) -> None:
+        """Write the observation of ``x`` into ``out[:6]`` (float64, no allocation)."""
+        q1, q2, v1, v2 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        vm = self.vel_max
+        out[0] = math.cos(q1)
+        out[1] = math.sin(q1)
+        out[2] = math.cos(q2)
+        out[3] = math.sin(q2)
+        out[4] = v1 if -vm <= v1 <= vm else math.copysign(vm, v1)
+        out[5] = v2 if -vm <= v2 <= vm else math.copysign(vm, v2)
+
+
+def observation_for(env_or_id: Any) -> PendubotObservation:
+    """The raw-state -> observation map of a package env (instance or id)."""
+    env_id = env_or_id if isinstance(env_or_id, str) else None
+    if env_id is None:
+        spec = getattr(env_or_id, "spec", None)
+        env_id = spec.id if spec is not None else None
+        base = getattr(env_or_id, "unwrapped", env_or_id)
+        if env_id is None and type(base).__name__ == "PendubotEnv":
+            env_id = "nmpc_gym/Pendubot-v0"
+        if env_id == "nmpc_gym/Pendubot-v0":
+            return PendubotObservation(getattr(base, "VEL_OBS_MAX", 100.0))
+    if env_id == "nmpc_gym/Pendubot-v0":
+        return PendubotObservation()
+    raise ValueError(
+        f"observation_for: no raw-state observation map known for {env_id!r}; "
+        "pass observe=... explicitly"
+    )
+
+
+_ACTIVATIONS = {"relu", "tanh", "identity"}
+
+
+def _activation_name(fn: Any) -> str:
+    name = getattr(fn, "__name__", type(fn).__name__).lower()
+    if name in ("relu", "tanh", "identity"):
+        return name
+    raise ValueError(
+        f"ReferencePolicy: unsupported activation {fn!r}; supported: ReLU, Tanh, Identity"
+    )
+
+
+def _default_substeps(dt: float, h_max: float = 0.002) -> int:
+    return max(1, math.ceil(dt / h_max - 1e-9))
+
+
+class ReferencePolicy:
+    """An MLP policy ``obs -> physical action`` evaluated in numpy, with model rollouts.
+
+    Args:
+        weights: ``[(W0, b0), (W1, b1), ...]``, ``W_i`` of shape ``(out, in)``
+            (torch ``Linear`` layout); the last layer is the output layer.
+        activation: hidden activation, ``"relu"``, ``"tanh"`` or ``"identity"``.
+        action_low, action_high: physical action bounds; the output ``tanh`` is
+            mapped affinely onto them.
+        observe: raw state -> observation (e.g. :class:`PendubotObservation`).
+        model: the dynamics used by :meth:`rollout` (e.g. ``env.unwrapped.model``).
+        dt: the policy's control period [s] (default period of :meth:`rollout`).
+        name: registry name, if any.
+        card: the training card (command, seed, evaluation figures) if any.
+
+    Example:
+        >>> from nmpc_gym.policies import load_policy
+        >>> pi = load_policy("pendubot-ddpg")
+        >>> X, U = pi.rollout(pi.model.down_down, 10, 0.002)
+        >>> X.shape, U.shape
+        ((11, 4), (10, 1))
+    """
+
+    def __init__(
+        self,
+        weights: Sequence[tuple[np.ndarray, np.ndarray]],
+        activation: str = "relu",
+        action_low: Sequence[float] | np.ndarray = (-1.0,),
+        action_high: Sequence[float] | np.ndarray = (1.0,),
+        observe: Callable[..., np.ndarray] | None = None,
+        model: Model | None = None,
+        dt: float | None = None,
+        name: str | None = None,
+        card: dict[str, Any] | None = None,
+    ) -> None:
+        if activation not in _ACTIVATIONS:
+            raise ValueError(f"ReferencePolicy: activation must be one of {sorted(_ACTIVATIONS)}")
+        if len(weights) < 1:
+            raise ValueError("ReferencePolicy: need at least one layer")
+        Ws = [np.asarray(W, dtype=np.float64) for W, _ in weights]
+        bs = [np.asarray(b, dtype=np.float64).ravel() for _, b in weights]
+        for i, (W, b) in enumerate(zip(Ws, bs, strict=True)):
+            if W.ndim != 2 or b.shape != (W.shape[0],):
+                raise ValueError(f"ReferencePolicy: layer {i} has W {W.shape} and b {b.shape}")
+            if i and W.shape[1] != Ws[i - 1].shape[0]:
+                raise ValueError(
+                    f"ReferencePolicy: layer {i} expects {W.shape[1]} inputs, "
+                    f"previous layer gives {Ws[i - 1].shape[0]}"
+                )
+        self.weights = [(W.copy(), b.copy()) for W, b in zip(Ws, bs, strict=True)]
+        self.activation = activation
+        self.obs_dim = Ws[0].shape[1]
+        self.action_dim = Ws[-1].shape[0]
+        self.action_low = np.asarray(action_low, dtype=np.float64).ravel()
+        self.action_high = np.asarray(action_high, dtype=np.float64).ravel()
+        if self.action_low.shape != (self.action_dim,) or self.action_high.shape != (
+            self.action_dim,
+        ):
+            raise ValueError(f"ReferencePolicy: action bounds must have {self.action_dim} entries")
+        if np.any(self.action_high <= self.action_low):
+            raise ValueError("ReferencePolicy: need action_low < action_high")
+        self.observe_fn = observe
+        self.model = model
+        self.dt = None if dt is None else float(dt)
+        self.name = name
+        self.card = dict(card or {})
+        # fast path: biases folded into [W | b], inputs carry a trailing 1
+        self._Wa = [np.ascontiguousarray(np.hstack([W, b[:, None]])) for W, b in self.weights]
+        self._in = np.ones(self.obs_dim + 1)
+        self._hid = [np.ones(W.shape[0] + 1) for W in Ws[:-1]]
+        self._hid_views = [h[:-1] for h in self._hid]
+        self._out = np.zeros(self.action_dim)
+        self._half = (self.action_high - self.action_low) / 2
+        self._mid = (self.action_high + self.action_low) / 2
+        self._obs_into = getattr(observe, "into", None)
+        self._sims: dict[tuple[float, int], Any] = {}
+
+    # ------------------------------------------------------------------ evaluation
+    def _forward(self) -> np.ndarray:
+        """Evaluate on ``self._in`` (already filled) into ``self._out`` (tanh, normalised)."""
+        h = self._in
+        act = self.activation
+        for W, buf, view in zip(self._Wa[:-1], self._hid, self._hid_views, strict=True):
+            np.dot(W, h, out=view)
+            if act == "relu":
+                np.maximum(view, 0.0, out=view)
+            elif act == "tanh":
+                np.tanh(view, out=view)
+            h = buf
+        np.dot(self._Wa[-1], h, out=self._out)
+        np.tanh(self._out, out=self._out)
+        return self._out
+
+    def normalized(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The actor's ``tanh`` output in ``[-1, 1]`` (what SB3's ``predict`` returns
+        for a model trained on a ``RescaleAction(-1, 1)`` env)."""
+        obs = np.asarray(obs, dtype=np.float64).ravel()
+        if obs.size != self.obs_dim:
+            raise ValueError(
+                f"ReferencePolicy: observation must have {self.obs_dim} entries, got {obs.size}"
+            )
+        self._in[:-1] = obs
+        return self._forward().copy()
+
+    def __call__(self, obs: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Physical action for one observation ``(obs_dim,)`` or a batch ``(n, obs_dim)``."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.ndim == 2:
+            h = obs
+            for i, (W, b) in enumerate(self.weights):
+                h = h @ W.T + b
+                if i < len(self.weights) - 1:
+                    h = (
+                        np.maximum(h, 0.0)
+                        if self.activation == "relu"
+                        else (np.tanh(h) if self.activation == "tanh" else h)
+                    )
+            return self._mid + self._half * np.tanh(h)
+        return self._mid + self._half * self.normalized(obs)
+
+    def observe(self, x: Sequence[float] | np.ndarray, dtype: Any = np.float32) -> np.ndarray:
+        """Raw model state -> the env observation the policy was trained on."""
+        if self.observe_fn is None:
+            raise ValueError("ReferencePolicy: no observation map (pass observe=...)")
+        try:
+            return self.observe_fn(x, dtype=dtype)
+        except TypeError:
+            return np.asarray(self.observe_fn(x), dtype=dtype)
+
+    def act_state(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Physical action for a raw state: ``self(self.observe(x))``, kept in float64."""
+        return self(self.observe(x, dtype=np.float64))
+
+    # ------------------------------------------------------------------ rollouts
+    def simulator(self, dt: float, substeps: int | None = None) -> Any:
+        """The model's buffered ERK4 map over ``dt`` (``substeps`` default: <= 2 ms each)."""
+        if self.model is None:
+            raise ValueError("ReferencePolicy: no dynamics model for rollouts (pass model=...)")
+        key = (float(dt), _default_substeps(dt) if substeps is None else int(substeps))
+        if key not in self._sims:
+            self._sims[key] = self.model.simulator(*key)
+        return self._sims[key]
+
+    def rollout(
+        self,
+        x0: Sequence[float] | np.ndarray,
+        n_steps: int,
+        dt_policy: float | None = None,
+        substeps: int | None = None,
+        out: tuple[np.ndarray, np.ndarray] | None = None,
+        backend: str = "auto",
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Roll the policy out on the model: ``u_k = pi(observe(x_k))``, ``x_{k+1} = F(x_k, u_k)``.
+
+        Args:
+            x0: initial raw state.
+            n_steps: number of policy steps.
+            dt_policy: interval [s] of each step (default: the policy's ``dt``); the
+                input is held over it (zero-order hold).
+            substeps: ERK4 sub-steps per interval (default: sub-steps of <= 2 ms).
+            out: optional preallocated ``(X, U)`` of shapes ``(n_steps + 1, nx)`` and
+                ``(n_steps, nu)`` (written in place).
+            backend: ``"numpy"`` (a Python loop over numpy mat-vecs and the model's
+                buffered ERK4 step), ``"casadi"`` (observation, MLP and ERK4 in one
+                CasADi graph, ``mapaccum`` over the steps, evaluated by CasADi's
+                virtual machine), ``"compiled"`` (that graph generated as C and
+                compiled once with the system C compiler, cached on disk), or
+                ``"auto"``: compiled if a compiler works, else casadi. All agree to
+                rounding (the tests check it).
+
+        Returns:
+            ``(X, U)``: states ``x_0 .. x_N`` and inputs ``u_0 .. u_{N-1}``. Inputs are
+            not clipped beyond the policy's own range (the ``tanh`` keeps them inside
+            the bounds it was trained with).
+        """
+        dt = self.dt if dt_policy is None else float(dt_policy)
+        if dt is None:
+            raise ValueError("ReferencePolicy.rollout: give dt_policy (the policy has no dt)")
+        if self.model is None:
+            raise ValueError("ReferencePolicy: no dynamics model for rollouts (pass model=...)")
+        n_steps = int(n_steps)
+        if n_steps < 0:
+            raise ValueError(f"ReferencePolicy.rollout: n_steps must be >= 0, got {n_steps}")
+        ns = _default_substeps(dt) if substeps is None else int(substeps)
+        nx = self.model.nx
+        if out is None:
+            X = np.empty((n_steps + 1, nx))
+            U = np.empty((n_steps, self.action_dim))
+        else:
+            X, U = out
+        if backend not in ("auto", "numpy", "casadi", "compiled"):
+            raise ValueError(
+                f"ReferencePolicy.rollout: unknown backend {backend!r}; "
+                "choose from 'auto', 'numpy', 'casadi', 'compiled'"
+            )
+        if backend != "numpy" and n_steps > 0 and hasattr(self.observe_fn, "symbolic"):
+            fn = self.rollout_function(n_steps, dt, ns, backend)
+            Xr, Ur = fn(x0)
+            X[0] = np.asarray(x0, dtype=float).ravel()
+            X[1:] = Xr.T
+            U[:] = Ur.T
+            return X, U
+        if backend in ("casadi", "compiled") and n_steps > 0:
+            raise ValueError(
+                f"ReferencePolicy.rollout: backend {backend!r} needs an observation "
+                "map with a symbolic() method"
+            )
+        return self._rollout_numpy(x0, n_steps, dt, ns, X, U)
+
+    def _rollout_numpy(
+        self, x0: Any, n_steps: int, dt: float, ns: int, X: np.ndarray, U: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        sim = self.simulator(dt, ns)
+        xa, ua, xo = sim.args[0], sim.args[1], sim.res[0]
+        xa[:] = x0
+        X[0] = xa
+        into, inbuf, fwd = self._obs_into, self._in, self._forward
+        mid, half = self._mid, self._half
+        if into is None:
+            for k in range(n_steps):
+                inbuf[:-1] = self.observe(xa, dtype=np.float64)
+                u = mid + half * fwd()
+                ua[:] = u
+                U[k] = u
+                sim.eval()
+                X[k + 1] = xo
+                xa[:] = xo
+            return X, U
+        for k in range(n_steps):
+            into(xa, inbuf)
+            u = mid + half * fwd()
+            ua[:] = u
+            U[k] = u
+            sim.eval()
+            X[k + 1] = xo
+            xa[:] = xo
+        return X, U
+
+    def casadi_function(self, obs: Any) -> Any:
+        """The MLP as a CasADi expression of a symbolic observation (physical action)."""
+        import casadi as ca
+
+        h = obs
+        for i, (W, b) in enumerate(self.weights):
+            h = ca.mtimes(ca.DM(W), h) + ca.DM(b)
+            if i < len(self.weights) - 1:
+                if self.activation == "relu":
+                    h = ca.fmax(h, 0)
+                elif self.activation == "tanh":
+                    h = ca.tanh(h)
+        return ca.DM(self._mid) + ca.DM(self._half) * ca.tanh(h)
+
+    def rollout_function(
+        self, n_steps: int, dt: float, substeps: int, backend: str = "auto"
+    ) -> Any:
+        """A buffered CasADi function ``x0 -> (X[:, 1:], U)`` of the ``n_steps`` rollout.
+
+        Built once per ``(n_steps, dt, substeps, backend)`` and cached on the policy;
+        the compiled variant is also cached on disk (see :func:`_compile`).
+        """
+        key = ("fn", int(n_steps), float(dt), int(substeps), backend)
+        if key in self._sims:
+            return self._sims[key]
+        import casadi as ca
+
+        from nmpc_gym._casadi import BufferedFunction
+
+        F = self.model.discretize(dt, substeps)  # type: ignore[union-attr]
+        # MX: dense mat-vecs stay single nodes (fast in the VM, compact C)
+        x = ca.MX.sym("x", self.model.nx)  # type: ignore[union-attr]
+        u = self.casadi_function(self.observe_fn.symbolic(x))  # type: ignore[union-attr]
+        step = ca.Function("policy_step", [x], [F(x, u), u], ["x"], ["x_next", "u"])
+        roll = step.mapaccum("policy_rollout", int(n_steps))
+        fun = None
+        if backend in ("auto", "compiled"):
+            tag = hashlib.sha1(
+                b"".join(W.tobytes() + b.tobytes() for W, b in self.weights)
+                + repr(
+                    (
+                        self.activation,
+                        self._mid.tolist(),
+                        self._half.tolist(),
+                        n_steps,
+                        dt,
+                        substeps,
+                        repr(self.model),
+                        self.observe_fn.__dict__,  # type: ignore[union-attr]
+                        ca.__version__,
+                    )
+                ).encode()
+            ).hexdigest()[:16]
+            name = f"nmpc_gym_rollout_{tag}"
+            xm = ca.MX.sym("x0", self.model.nx)  # type: ignore[union-attr]
+            try:
+                fun = _compile(ca.Function(name, [xm], roll(xm), ["x0"], ["X", "U"]))
+            except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+                if backend == "compiled":
+                    raise RuntimeError(
+                        f"ReferencePolicy: compiling the rollout failed: {exc}"
+                    ) from exc
+                warnings.warn(
+                    f"nmpc_gym: no compiled rollout ({exc}); using CasADi's VM",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+        if fun is None:
+            fun = roll
+        bf = BufferedFunction(fun)
+        self._sims[key] = bf
+        return bf
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_sb3(
+        cls,
+        sb3_model: Any,
+        action_low: Sequence[float] | np.ndarray | None = None,
+        action_high: Sequence[float] | np.ndarray | None = None,
+        **kwargs: Any,
+    ) -> ReferencePolicy:
+        """From a live SB3 TD3/DDPG model (``model.actor.mu``).
+
+        Args:
+            sb3_model: the SB3 algorithm (or its policy).
+            action_low, action_high: *physical* bounds (default: the model's action
+                space, i.e. a model trained directly on physical actions).
+            **kwargs: ``observe``, ``model``, ``dt``, ``name``, ``card``.
+        """
+        policy = getattr(sb3_model, "policy", sb3_model)
+        actor = getattr(policy, "actor", None)
+        mu = getattr(actor, "mu", None)
+        if mu is None:
+            raise TypeError(
+                f"ReferencePolicy.from_sb3: {type(sb3_model).__name__} has no TD3/DDPG actor"
+            )
+        state = {k: v.detach().cpu().numpy() for k, v in mu.state_dict().items()}
+        activation = _hidden_activation(mu)
+        space = policy.action_space
+        low = space.low if action_low is None else action_low
+        high = space.high if action_high is None else action_high
+        return cls(_layers_from_state(state, ""), activation, low, high, **kwargs)
+
+    @classmethod
+    def from_zip(
+        cls,
+        path: str,
+        action_low: Sequence[float] | np.ndarray | None = None,
+        action_high: Sequence[float] | np.ndarray | None = None,
+        **kwargs: Any,
+    ) -> ReferencePolicy:
+        """From an SB3 TD3/DDPG zip, without building the SB3 model.
+
+        Args:
+            path: the ``.zip`` written by ``model.save``.
+            action_low, action_high: *physical* bounds (default: the saved action space).
+            **kwargs: ``observe``, ``model``, ``dt``, ``name``, ``card``.
+        """
+        from stable_baselines3.common.save_util import load_from_zip_file
+
+        data, params, _ = load_from_zip_file(path, device="cpu", print_system_info=False)
+        state = params.get("policy", {})
+        if not any(k.startswith("actor.mu.") for k in state):
+            raise ValueError(
+                f"ReferencePolicy.from_zip: {path} holds no TD3/DDPG actor (actor.mu.*)"
+            )
+        pk = data.get("policy_kwargs") or {}
+        fn = pk.get("activation_fn")
+        activation = "relu" if fn is None else _activation_name(fn)
+        space = data["action_space"]
+        low = space.low if action_low is None else action_low
+        high = space.high if action_high is None else action_high
+        layers = _layers_from_state(
+            {k: v.detach().cpu().numpy() for k, v in state.items()}, "actor.mu."
+        )
+        return cls(layers, activation, low, high, **kwargs)
+
+    def __repr__(self) -> str:
+        sizes = [self.obs_dim] + [W.shape[0] for W, _ in self.weights]
+        return (
+            f"ReferencePolicy(name={self.name!r}, layers={sizes}, activation={self.activation!r})"
+        )
+
+
+def _hidden_activation(mu: Any) -> str:
+    """Name of the activation between the Linear layers of an SB3 ``mu`` Sequential."""
+    mods = list(mu)
+    if type(mods[-1]).__name__ != "Tanh":
+        raise ValueError("ReferencePolicy: the actor must end in tanh (SB3 TD3/DDPG squashing)")
+    hidden = [type(m) for m in mods[:-1] if type(m).__name__ != "Linear"]
+    if not hidden:
+        return "identity"
+    if len(set(hidden)) != 1:
+        raise ValueError(f"ReferencePolicy: mixed hidden activations {hidden}")
+    return _activation_name(hidden[0])
+
+
+def _layers_from_state(
+    state: dict[str, np.ndarray], prefix: str
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    idx = sorted(
+        {
+            int(k[len(prefix) :].split(".")[0])
+            for k in state
+            if k.startswith(prefix) and k.endswith(".weight")
+        }
+    )
+    if not idx:
+        raise ValueError("ReferencePolicy: no Linear layers found in the actor state")
+    return [(state[f"{prefix}{i}.weight"], state[f"{prefix}{i}.bias"]) for i in idx]
+
+
+class CallablePolicy:
+    """Adapter of any ``obs -> action`` callable to the reference-policy interface.
+
+    Slower than :class:`ReferencePolicy` (one Python call per step) but works with
+    anything: a torch module, an SB3 model without an extractable actor, a function.
+
+    Args:
+        fn: ``obs -> physical action``.
+        observe: raw state -> observation (``None``: the policy takes raw states).
+        model: dynamics for :meth:`rollout`.
+        dt: default rollout interval [s].
+        action_low, action_high: if given, actions are clipped to them.
+    """
+
+    def __init__(
+        self,
+        fn: Callable[[np.ndarray], Any],
+        observe: Callable[..., np.ndarray] | None = None,
+        model: Model | None = None,
+        dt: float | None = None,
+        action_low: Sequence[float] | np.ndarray | None = None,
+        action_high: Sequence[float] | np.ndarray | None = None,
+    ) -> None:
+        if not callable(fn):
+            raise TypeError(f"CallablePolicy: {fn!r} is not callable")
+        self.fn = fn
+        self.observe_fn = observe
+        self.model = model
+        self.dt = None if dt is None else float(dt)
+        self.action_low = None if action_low is None else np.asarray(action_low, float).ravel()
+        self.action_high = None if action_high is None else np.asarray(action_high, float).ravel()
+
+    def __call__(self, obs: Any) -> np.ndarray:
+        u = np.asarray(self.fn(obs), dtype=np.float64).ravel()
+        if self.action_low is not None and self.action_high is not None:
+            u = np.clip(u, self.action_low, self.action_high)
+        return u
+
+    def observe(self, x: Sequence[float] | np.ndarray, dtype: Any = np.float32) -> np.ndarray:
+        """Raw state -> observation (identity without an observation map)."""
+        if self.observe_fn is None:
+            return np.asarray(x, dtype=dtype)
+        try:
+            return self.observe_fn(x, dtype=dtype)
+        except TypeError:
+            return np.asarray(self.observe_fn(x), dtype=dtype)
+
+    def act_state(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Physical action for a raw state."""
+        return self(self.observe(x))
+
+    def rollout(
+        self,
+        x0: Sequence[float] | np.ndarray,
+        n_steps: int,
+        dt_policy: float | None = None,
+        substeps: int | None = None,
+        out: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Same contract as :meth:`ReferencePolicy.rollout`."""
+        if self.model is None:
+            raise ValueError("CallablePolicy: no dynamics model for rollouts (pass model=...)")
+        dt = self.dt if dt_policy is None else float(dt_policy)
+        if dt is None:
+            raise ValueError("CallablePolicy.rollout: give dt_policy")
+        sim = self.model.simulator(dt, _default_substeps(dt) if substeps is None else int(substeps))
+        X = np.empty((n_steps + 1, self.model.nx)) if out is None else out[0]
+        U = np.empty((n_steps, self.model.nu)) if out is None else out[1]
+        X[0] = np.asarray(x0, dtype=float).ravel()
+        for k in range(n_steps):
+            U[k] = self.act_state(X[k])
+            X[k + 1] = sim(X[k], U[k])[0]
+        return X, U
+
+
+def as_policy(
+    obj: Any,
+    env: Any = None,
+    *,
+    observe: Callable[..., np.ndarray] | None = None,
+    model: Model | None = None,
+    dt: float | None = None,
+    action_low: Sequence[float] | np.ndarray | None = None,
+    action_high: Sequence[float] | np.ndarray | None = None,
+    normalized: bool | None = None,
+) -> ReferencePolicy | CallablePolicy:
+    """Adapt any policy object to ``obs -> physical action`` with ``observe``/``rollout``.
+
+    Args:
+        obj: a :class:`ReferencePolicy` / :class:`CallablePolicy` (returned as is), a
+            registry name (:func:`~nmpc_gym.policies.load_policy`), a path to an SB3
+            TD3/DDPG zip, an SB3 model (TD3/DDPG: extracted into numpy; others: wrapped
+            around ``predict(deterministic=True)``), or any callable ``obs -> action``.
+        env: optional env supplying the defaults: physical bounds
+            (``env.unwrapped.action_space``), observation map, model and ``dt``.
+        observe, model, dt: override the env's defaults.
+        action_low, action_high: physical action bounds.
+        normalized: for SB3 models and zips: whether the model acts in ``[-1, 1]``
+            (trained through ``RescaleAction``). Default: ``True`` if its action space
+            is ``[-1, 1]`` and physical bounds are known, else ``False``.
+
+    Returns:
+        The adapted policy.
+    """
+    if isinstance(obj, ReferencePolicy | CallablePolicy):
+        return obj
+    base = getattr(env, "unwrapped", None)
+    if base is not None:
+        if action_low is None and hasattr(base, "action_space"):
+            action_low, action_high = base.action_space.low, base.action_space.high
+        if observe is None:
+            try:
+                observe = observation_for(env)
+            except ValueError:
+                observe = None
+        model = model if model is not None else getattr(base, "model", None)
+        dt = dt if dt is not None else getattr(base, "dt", None)
+    if isinstance(obj, str):
+        if obj.endswith(".zip"):
+            return ReferencePolicy.from_zip(
+                obj, action_low, action_high, observe=observe, model=model, dt=dt
+            )
+        from nmpc_gym.policies.registry import load_policy
+
+        return load_policy(obj, model=model)
+    sb3_policy = getattr(obj, "policy", None)
+    if sb3_policy is not None and hasattr(obj, "predict") and hasattr(sb3_policy, "action_space"):
+        space = sb3_policy.action_space
+        is_unit = bool(np.all(space.low == -1) and np.all(space.high == 1))
+        if normalized is None:
+            normalized = is_unit and action_low is not None
+        low = action_low if normalized else space.low
+        high = action_high if normalized else space.high
+        if getattr(getattr(sb3_policy, "actor", None), "mu", None) is not None:
+            return ReferencePolicy.from_sb3(obj, low, high, observe=observe, model=model, dt=dt)
+        s_low, s_high = space.low.astype(float), space.high.astype(float)
+        p_low, p_high = np.asarray(low, float), np.asarray(high, float)
+
+        def act(o: np.ndarray) -> np.ndarray:
+            a = np.asarray(
+                obj.predict(np.asarray(o, dtype=np.float32), deterministic=True)[0], float
+            )
+            return p_low + (a - s_low) / (s_high - s_low) * (p_high - p_low)
+
+        return CallablePolicy(act, observe, model, dt, low, high)
+    if callable(obj):
+        return CallablePolicy(obj, observe, model, dt, action_low, action_high)
+    raise TypeError(f"as_policy: cannot make a policy out of {type(obj).__name__}")
+
+
+def cache_dir() -> Path:
+    """Directory of compiled rollouts: ``$NMPC_GYM_CACHE`` or ``~/.cache/nmpc_gym``."""
+    root = os.environ.get("NMPC_GYM_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "nmpc_gym"
+    )
+    return Path(root) / "rollouts"
+
+
+def _compile(fun: Any) -> Any:
+    """Generate C for ``fun``, compile it with ``$CC`` (default ``cc``), load it.
+
+    The shared object is cached under :func:`cache_dir` by the function's name (which
+    carries a hash of everything it depends on), so each policy / horizon / interval
+    compiles once per machine (~1 s).
+    """
+    import casadi as ca
+
+    name = fun.name()
+    d = cache_dir()
+    so = d / f"{name}.so"
+    if not so.exists():
+        cc = os.environ.get("CC", "cc")
+        if shutil.which(cc) is None:
+            raise OSError(f"no C compiler {cc!r} on PATH")
+        d.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=d) as tmp:
+            gen = ca.CodeGenerator(f"{name}.c")
+            gen.add(fun)
+            gen.generate(tmp + os.sep)
+            src = Path(tmp) / f"{name}.c"
+            tmp_so = Path(tmp) / f"{name}.so"
+            subprocess.run(
+                [cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(tmp_so), "-lm"],
+                check=True,
+                capture_output=True,
+                timeout=120,
+            )
+            os.replace(tmp_so, so)  # atomic (same directory): safe for parallel builds
+    return ca.external(name, str(so))

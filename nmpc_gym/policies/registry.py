@@ -1,0 +1,114 @@
+"""Shipped reference policies: ``load_policy(name)``.
+
+Every policy is a stable-baselines3 zip in ``nmpc_gym/policies/data/`` with a
+``<name>.json`` card next to it, written by ``python -m nmpc_gym.train`` (command,
+seed, steps, hyper-parameters, evaluation figures, wall time). The registry is the
+set of names with both files present, so it never lists what is not shipped.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+
+from nmpc_gym.models.base import Model
+from nmpc_gym.policies.mlp import ReferencePolicy, observation_for
+
+__all__ = ["DATA_DIR", "available_policies", "load_policy", "policy_card", "policy_path"]
+
+#: Directory of the shipped zips and cards.
+DATA_DIR = Path(str(resources.files("nmpc_gym.policies") / "data"))
+
+#: One-line descriptions of the names the package ships (shown by ``available_policies``).
+DESCRIPTIONS = {
+    "pendubot-ddpg": (
+        "Pendubot swing-up and balance, trained with the velocity-limit penalty (ch. 4 reference)"
+    ),
+    "pendubot-ddpg-unshaped": (
+        "Pendubot swing-up without the velocity-limit penalty (fast, violates the |dq| limits)"
+    ),
+}
+
+
+def available_policies() -> dict[str, str]:
+    """``name -> description`` of every shipped policy (zip and card present)."""
+    out = {}
+    for zp in sorted(DATA_DIR.glob("*.zip")):
+        if zp.with_suffix(".json").exists():
+            out[zp.stem] = DESCRIPTIONS.get(zp.stem, "")
+    return out
+
+
+def _check_name(name: str) -> None:
+    names = list(available_policies())
+    if name not in names:
+        close = difflib.get_close_matches(name, names, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ValueError(
+            f"unknown policy {name!r}; available: {', '.join(names) or '(none shipped)'}.{hint}"
+        )
+
+
+def policy_path(name: str) -> Path:
+    """Path of the shipped zip of ``name``."""
+    _check_name(name)
+    return DATA_DIR / f"{name}.zip"
+
+
+def policy_card(name: str) -> dict[str, Any]:
+    """The training card of ``name`` (command, seed, steps, evaluation figures...)."""
+    _check_name(name)
+    return json.loads((DATA_DIR / f"{name}.json").read_text())
+
+
+@lru_cache(maxsize=8)
+def _default_model(env_id: str, env_kwargs_json: str) -> Model:
+    import nmpc_gym
+
+    gym.register_envs(nmpc_gym)
+    env = gym.make(env_id, **json.loads(env_kwargs_json))
+    try:
+        return env.unwrapped.model
+    finally:
+        env.close()
+
+
+def load_policy(name: str, model: Model | None = None) -> ReferencePolicy:
+    """Load a shipped reference policy as a numpy :class:`ReferencePolicy`.
+
+    Args:
+        name: registry name, e.g. ``"pendubot-ddpg"`` (see :func:`available_policies`).
+        model: dynamics for rollouts (default: the nominal model of the env the
+            policy was trained on).
+
+    Returns:
+        The policy: ``pi(obs)`` gives the physical action (N m for the Pendubot),
+        ``pi.observe(x)`` maps a raw state to the env observation, ``pi.rollout``
+        rolls it out on the model, ``pi.card`` holds the training record.
+
+    Raises:
+        ValueError: for an unknown name (the message lists the available ones).
+    """
+    card = policy_card(name)
+    env_id = card["env_id"]
+    model = (
+        model
+        if model is not None
+        else _default_model(env_id, json.dumps(card.get("env_kwargs", {}), sort_keys=True))
+    )
+    return ReferencePolicy.from_zip(
+        str(DATA_DIR / f"{name}.zip"),
+        action_low=card["action_low"],
+        action_high=card["action_high"],
+        observe=observation_for(env_id),
+        model=model,
+        dt=card.get("dt"),
+        name=name,
+        card=card,
+    )

@@ -1,0 +1,219 @@
+"""NMPCSafetyFilter: constraint enforcement over any policy (thesis ch. 4)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import nmpc_gym  # noqa: F401  (registers the envs)
+from nmpc_gym.models import Pendubot
+from nmpc_gym.wrappers import NMPCSafetyFilter
+
+DQ_MAX = Pendubot.DQ_MAX
+# The "long horizon" configuration: 10 intervals of 10 ms, a stiff L2 slack penalty.
+LONG = {"N": 10, "dt": 0.01, "slack": "l2", "rho": 1e4, "warm_start": "shift"}
+
+
+def make(**kw) -> NMPCSafetyFilter:
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    kw.setdefault("codegen", False)
+    return NMPCSafetyFilter(env, **kw)
+
+
+def bang_bang(k: int) -> list[float]:
+    """A deliberately violent policy: full torque, switching every 0.3 s."""
+    return [0.4 if (k // 150) % 2 == 0 else -0.4]
+
+
+def test_violent_policy_is_kept_inside_the_velocity_bounds():
+    # Unfiltered, the bang-bang policy breaks the dq2 bound by far.
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    raw.reset(seed=0)
+    peak_raw = np.zeros(2)
+    for k in range(1000):
+        _, _, _, _, info = raw.step(bang_bang(k))
+        peak_raw = np.maximum(peak_raw, np.abs(info["state"][2:]))
+    assert peak_raw[1] > DQ_MAX[1] + 1.0
+
+    f = make(**LONG)
+    f.reset(seed=0)
+    peak = np.zeros(2)
+    reported = 0.0
+    for k in range(1000):
+        _, _, _, _, info = f.step(bang_bang(k))
+        sf = info["safety_filter"]
+        assert abs(sf["applied"][0]) <= 0.4
+        assert not sf["fallback"]
+        reported = max(reported, sf["max_slack"])
+        peak = np.maximum(peak, np.abs(info["state"][2:]))
+    excess = np.maximum(peak - DQ_MAX, 0.0)
+    # Inside the bounds within the soft tolerance the filter reports (+ model-plant
+    # discretisation: the plant integrates at 2 ms, the NMPC at 10 ms).
+    assert np.all(excess <= reported + 0.05), (peak, reported)
+    assert np.all(excess <= 0.1), peak
+
+
+def test_benign_policy_passes_unchanged():
+    f = make()
+    f.reset(seed=1)
+    for k in range(300):
+        a = [0.05 * np.sin(2 * np.pi * k * 0.002)]
+        _, _, _, _, info = f.step(a)
+        sf = info["safety_filter"]
+        assert sf["qp_status"] == "success"
+        np.testing.assert_allclose(sf["applied"], a, atol=1e-5)
+        assert sf["max_slack"] < 1e-8
+
+
+def test_hold_reference_equals_manual_rollout():
+    f = make()
+    f.reset(seed=2)
+    x0 = f.unwrapped.state
+    f.step([0.3])
+    F = f.model.discretize(0.002, 1)
+    x = x0
+    for k in range(f.ocp.N + 1):
+        np.testing.assert_allclose(f._X[k], x, atol=1e-12)
+        x = np.array(F(x, 0.3)).ravel()
+
+
+class LinearStatePolicy:
+    """A state-feedback reference policy (the filter's ``act_state`` protocol)."""
+
+    def __init__(self) -> None:
+        self.K = np.array([[0.2, -0.1, 0.05, 0.01]])
+
+    def act_state(self, x):
+        return np.clip(-self.K @ np.asarray(x), -0.4, 0.4)
+
+
+def test_policy_reference_equals_manual_rollout():
+    pol = LinearStatePolicy()
+    f = make(policy=pol, N=8, dt=0.004)
+    f.reset(seed=3)
+    x0 = f.unwrapped.state
+    f.step()
+    F = f.model.discretize(0.004, 1)
+    x = x0
+    for k in range(8):
+        u = pol.act_state(x)
+        np.testing.assert_allclose(f._X[k], x, atol=1e-12)
+        np.testing.assert_allclose(f._U[k], u, atol=1e-12)
+        x = np.array(F(x, u)).ravel()
+    np.testing.assert_allclose(f._X[8], x, atol=1e-12)
+
+
+def test_observation_policy_callable_is_adapted():
+    # A plain callable obs -> action (like an SB3 predict) works as reference policy.
+    f = make(policy=lambda obs: np.array([0.1 * obs[4]]))
+    obs, _ = f.reset(seed=4)
+    obs, _, _, _, info = f.step(None)
+    assert obs.shape == (6,)
+    assert info["safety_filter"]["qp_status"] == "success"
+
+
+def test_qp_failure_falls_back_inside_the_bounds():
+    f = make(qp_solver="osqp_sparse", qp_options={"max_iter": 1, "polishing": False})
+    f.reset(seed=5)
+    seen = False
+    for k in range(20):
+        _, _, _, _, info = f.step(bang_bang(k))
+        sf = info["safety_filter"]
+        assert np.all(np.isfinite(sf["applied"]))
+        assert abs(sf["applied"][0]) <= 0.4
+        seen |= sf["fallback"]
+        if sf["fallback"]:
+            assert sf["qp_status"] != "success"
+    assert seen
+
+
+def test_applied_action_always_within_hard_bounds():
+    f = make()
+    f.reset(seed=6)
+    _, _, _, _, info = f.step([5.0])
+    assert info["safety_filter"]["modified"]
+    assert abs(info["safety_filter"]["applied"][0]) <= 0.4 + 1e-12
+
+
+@pytest.mark.parametrize(
+    "bad", [[np.nan], [np.inf], [0.1, 0.2], "torque", np.zeros((2, 2))], ids=str
+)
+def test_bad_actions_raise(bad):
+    f = make()
+    f.reset(seed=0)
+    with pytest.raises(ValueError, match="NMPCSafetyFilter"):
+        f.step(bad)
+
+
+def test_none_action_without_policy_raises():
+    f = make()
+    f.reset(seed=0)
+    with pytest.raises(ValueError, match="no reference policy"):
+        f.step(None)
+
+
+def test_rejects_envs_without_a_model():
+    with pytest.raises(TypeError, match="model"):
+        NMPCSafetyFilter(gym.make("Pendulum-v1"))
+
+
+def test_rejects_unknown_options():
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    with pytest.raises(ValueError, match="warm_start"):
+        NMPCSafetyFilter(env, warm_start="magic", codegen=False)
+    with pytest.raises(ValueError, match="slack"):
+        NMPCSafetyFilter(env, slack="l3", codegen=False)
+
+
+def test_reset_reinitialises_and_is_reproducible():
+    def run():
+        f = make(**LONG)
+        out = []
+        for ep in range(2):
+            f.reset(seed=7)
+            assert f.last_result is None
+            for k in range(50):
+                _, _, _, _, info = f.step(bang_bang(k + 140))
+                out.append(info["safety_filter"]["applied"][0])
+        return np.array(out)
+
+    a, b = run(), run()
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(a[:50], a[50:], atol=1e-12)  # reset restores the warm start
+
+
+def test_gymnasium_vector_env():
+    envs = gym.vector.SyncVectorEnv([lambda: make() for _ in range(2)])
+    obs, _ = envs.reset(seed=0)
+    obs, rew, term, trunc, info = envs.step(np.array([[0.1], [-0.1]]))
+    assert obs.shape == (2, 6)
+    assert np.all(np.isfinite(rew))
+    envs.close()
+
+
+def test_sb3_trains_through_the_filter():
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def factory():
+        return gym.wrappers.RescaleAction(make(), -1.0, 1.0)
+
+    venv = DummyVecEnv([factory])
+    model = DDPG("MlpPolicy", venv, buffer_size=250, learning_starts=50, seed=0,
+                 policy_kwargs={"net_arch": [16, 16]}, verbose=0)  # fmt: skip
+    model.learn(total_timesteps=200)
+    venv.close()
+
+
+def test_compiled_and_vm_filters_agree():
+    a = make(codegen=True)
+    b = make(codegen=False)
+    a.reset(seed=8)
+    b.reset(seed=8)
+    for k in range(30):
+        _, _, _, _, ia = a.step(bang_bang(k))
+        _, _, _, _, ib = b.step(bang_bang(k))
+        np.testing.assert_allclose(
+            ia["safety_filter"]["applied"], ib["safety_filter"]["applied"], atol=1e-9
+        )
