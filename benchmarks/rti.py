@@ -4,7 +4,11 @@ Pendubot OCP (4.1) and Crazyflie OCP (5.1) at N in {10, 20, 30, 40, 50}, each ru
 simulated closed loop (warm starts as in operation), plus a converged IPOPT solve of
 the same OCP as baseline. Usage::
 
-    python benchmarks/rti.py [--quick] [--json PATH]
+    python benchmarks/rti.py [--quick] [--compare] [--json PATH]
+
+``--compare`` also runs the condensed backends with the condensing the engine used
+before the C kernel (``casadi`` below ``SX_CONDENSING_LIMIT``, else ``numpy``), in
+the same process, as the baseline.
 """
 
 from __future__ import annotations
@@ -22,8 +26,23 @@ import numpy as np  # noqa: E402
 
 from nmpc_gym.models import Crazyflie, Pendubot  # noqa: E402
 from nmpc_gym.nmpc import RTISolver, crazyflie_ocp, pendubot_ocp, solve_ocp_ipopt  # noqa: E402
+from nmpc_gym.nmpc.condensing import sx_condensing_ops  # noqa: E402
+from nmpc_gym.nmpc.solver import SX_CONDENSING_LIMIT  # noqa: E402
 
 BACKENDS = ("daqp_condensed", "osqp_condensed", "osqp_sparse")
+COMPARE = False
+
+
+def _configs(ocp, backends):  # noqa: ANN001
+    """(backend, condensing) pairs: the default, plus the pre-kernel baseline if COMPARE."""
+    out = []
+    for qp in backends:
+        out.append((qp, "auto"))
+        if COMPARE and qp != "osqp_sparse":
+            ng, ng_e = ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e
+            ops = sx_condensing_ops(ocp.N, ocp.nx, ocp.nu, ng, ng_e)
+            out.append((qp, "casadi" if ops <= SX_CONDENSING_LIMIT[True] else "numpy"))
+    return out
 
 
 def _stats(vals: list[float]) -> tuple[float, float]:
@@ -57,10 +76,11 @@ def bench_pendubot(steps: int, backends) -> list[dict]:  # noqa: ANN001
     sim = model.simulator(0.002)
     x0 = np.array([0.15, -0.2, 1.0, -0.5])  # perturbed upright
     out = []
-    for qp in backends:
-        s = RTISolver(ocp, qp_solver=qp, codegen=True)
+    for qp, cond in _configs(ocp, backends):
+        s = RTISolver(ocp, qp_solver=qp, codegen=True, condensing=cond)
         r = run_loop(s, x0.copy(), sim, steps, lambda s, k: None)
-        r.update(robot="pendubot", N=ocp.N, backend=qp, condensing=s.condensing, compile_s=s.compile_time)
+        r.update(robot="pendubot", N=ocp.N, backend=qp, condensing=s.condensing,
+                 compile_s=s.compile_time + s.kernel_compile_time)
         out.append(r)
     t0 = time.perf_counter()
     ip = solve_ocp_ipopt(ocp, x0, tol=1e-8)
@@ -84,14 +104,16 @@ def bench_crazyflie(steps: int, Ns, backends) -> list[dict]:  # noqa: ANN001
             if k == 0:
                 s.set_reference(yref, x_goal)  # position step at t = 0
 
-        for qp in backends:
-            s = RTISolver(ocp, qp_solver=qp, codegen=True)
+        cfgs = _configs(ocp, backends)
+        for qp, cond in cfgs:
+            s = RTISolver(ocp, qp_solver=qp, codegen=True, condensing=cond)
             s.reset(x_h, u_h)
             r = run_loop(s, x_h.copy(), sim, steps, ref_fn)
-            r.update(robot="crazyflie", N=N, backend=qp, condensing=s.condensing, compile_s=s.compile_time)
+            r.update(robot="crazyflie", N=N, backend=qp, condensing=s.condensing,
+                     compile_s=s.compile_time + s.kernel_compile_time)
             out.append(r)
         ip = solve_ocp_ipopt(ocp, x_h, yref=yref, yref_e=x_goal, tol=1e-8)
-        for r in out[-len(backends):]:
+        for r in out[-len(cfgs):]:
             r["ipopt_us"] = ip.time * 1e6
     return out
 
@@ -100,7 +122,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer steps and N in {10, 50}")
     ap.add_argument("--json", type=str, default=None, help="write the results to this file")
+    ap.add_argument("--compare", action="store_true", help="also run the pre-C-kernel condensing")
     args = ap.parse_args()
+    global COMPARE
+    COMPARE = args.compare
     steps = 300 if args.quick else 1500
     Ns = (10, 50) if args.quick else (10, 20, 30, 40, 50)
     rows = bench_pendubot(steps, BACKENDS) + bench_crazyflie(steps if not args.quick else 200, Ns, BACKENDS)

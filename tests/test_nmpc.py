@@ -324,3 +324,116 @@ def test_closed_loop_crazyflie_step_and_warm_start():
         assert r.status == "success" and np.all((r.u0 >= 0) & (r.u0 <= 22))
         x = F(x, r.u0)[0].copy()
     np.testing.assert_allclose(x[:3], xr[:3], atol=2e-2)
+
+
+# --------------------------------------------------------------------- compiled C condensing
+def _c_or_skip(nx, nu, ng, ng_e):
+    from nmpc_gym.nmpc.condensing import CCondenser
+
+    lib, _ = CCondenser.compile(nx, nu, ng, ng_e)
+    if lib is None:
+        pytest.skip("no C compiler")
+    return lib
+
+
+def test_c_condenser_matches_numpy_and_riccati_matches_dense_solve():
+    from nmpc_gym.nmpc.condensing import CCondenser
+
+    rng = np.random.default_rng(1)
+    N, nx, nu, ng, ng_e, skip, nsl = 6, 3, 2, 2, 1, 1, 3
+    nw = nx + nu
+    M = rng.normal(size=(N, nx, nw + 1)) * 0.3
+    M[:, :, :nx] += np.eye(nx)
+    L = rng.normal(size=(N, nw, nw))
+    H = L @ L.transpose(0, 2, 1) + 0.1 * np.eye(nw)
+    g = rng.normal(size=(N, nw))
+    C = rng.normal(size=(N, ng, nw))
+    v = rng.normal(size=(N, ng))
+    He = np.eye(nx) * 2
+    ge, Ce, ve = rng.normal(size=nx), rng.normal(size=(ng_e, nx)), rng.normal(size=ng_e)
+    ref = NumpyCondenser(N, nx, nu, ng, ng_e)(M, H, g, C, v, He, ge, Ce, ve)
+    F = np.asfortranarray
+    stage = [F(np.hstack(list(M))), F(np.hstack(list(H))), F(g.T), F(np.hstack(list(C))), F(v.T),
+             F(He), ge.copy(), F(Ce), ve.copy()]
+    nU, nr = N * nu, N * ng + ng_e
+    Hqp = np.full((nU + nsl, nU + nsl), 7.0)
+    Aqp = np.zeros((nr - skip, nU + nsl))
+    cc = CCondenser(N, nx, nu, ng, ng_e, stage, Hqp, Aqp, skip, _c_or_skip(nx, nu, ng, ng_e))
+    assert cc.condense()
+    np.testing.assert_allclose(Hqp[:nU, :nU], ref["Huu"], atol=1e-12)
+    np.testing.assert_array_equal(Hqp[nU:], 7.0)  # slack block untouched
+    np.testing.assert_allclose(cc.Hux, ref["Hux"], atol=1e-12)
+    np.testing.assert_allclose(cc.gu, ref["gu"], atol=1e-12)
+    np.testing.assert_allclose(Aqp[:, :nU], ref["Gu"][skip:], atol=1e-12)
+    np.testing.assert_allclose(cc.Gx, ref["Gx"][skip:], atol=1e-12)
+    np.testing.assert_allclose(cc.gc, ref["gc"][skip:], atol=1e-12)
+    # Riccati + forward sweep == dense solve of the condensed unconstrained QP
+    assert cc.riccati()
+    dx0 = rng.normal(size=nx)
+    dx, du, rows = np.zeros((N + 1) * nx), np.zeros(nU), np.zeros(nr)
+    ptrs = cc.forward_pointers(dx0, dx, du, rows)
+    cc.forward(ptrs, True)
+    du_ref = -np.linalg.solve(ref["Huu"], ref["gu"] + ref["Hux"] @ dx0)
+    zt = np.concatenate([dx0, [1.0], du_ref])
+    np.testing.assert_allclose(du, du_ref, atol=1e-10)
+    np.testing.assert_allclose(dx, ref["T"] @ zt, atol=1e-10)
+    G = np.hstack([ref["Gx"], ref["gc"][:, None], ref["Gu"]])
+    np.testing.assert_allclose(rows, G @ zt, atol=1e-10)
+    # non-finite stage data is reported (an R entry of stage 0)
+    stage[1][nx, nx] = np.nan
+    assert not cc.condense()
+
+
+def test_c_condensing_sqp_matches_ipopt_with_active_soft_constraints(pendubot_ref):
+    ocp, ref = pendubot_ref
+    _c_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    s = RTISolver(ocp, qp_solver="daqp_condensed", condensing="c", codegen=False)
+    assert s.condensing == "c"
+    res = s.solve(X0_PENDUBOT, tol=1e-11)
+    assert res.status == "success"
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
+    np.testing.assert_allclose(res.su[1:, 0], ref.su[0::2], atol=1e-5)
+
+
+@pytest.mark.parametrize("qp_solver", ["daqp_condensed", "osqp_condensed"])
+def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver):
+    """Same RTI steps with the C kernel (Riccati shortcut when nothing is active) and
+    with numpy condensing, in a closed loop whose first steps saturate the inputs
+    (``b`` is reset to ``a``'s iterate before every step: both solve the same QP)."""
+    model = Crazyflie()
+    ocp = crazyflie_ocp(N=15)
+    _c_or_skip(ocp.nx, ocp.nu, 0, 0)
+    x_h, u_h = model.hover()
+    xr, _ = model.hover((0.2, -0.1, 0.3))
+    yref = np.tile(np.concatenate([xr, u_h]), (15, 1))
+    a = RTISolver(ocp, qp_solver=qp_solver, condensing="c", codegen=False)
+    b = RTISolver(ocp, qp_solver=qp_solver, condensing="numpy", codegen=False)
+    F = model.simulator(0.015)
+    x = x_h.copy()
+    shortcut = active = 0
+    for s in (a, b):
+        s.reset(x_h, u_h)
+        s.set_reference(yref, xr)
+    for _ in range(30):
+        b.init_trajectory(a.X, a.U)
+        ra, rb = a.step(x), b.step(x)
+        assert ra.status == rb.status == "success"
+        tol = 1e-9 if qp_solver == "daqp_condensed" else 1e-5
+        np.testing.assert_allclose(ra.u, rb.u, atol=tol)
+        np.testing.assert_allclose(ra.x, rb.x, atol=tol * 10)
+        assert np.all((ra.u0 >= 0) & (ra.u0 <= 22))
+        shortcut += ra.qp_iter == 0
+        active += ra.qp_iter > 0
+        x = F(x, ra.u0)[0].copy()
+    if qp_solver == "daqp_condensed":
+        assert shortcut > 0 and active > 0  # both paths exercised
+
+
+def test_c_condensing_nan_linearization_is_caught():
+    ocp = pendubot_ocp()
+    _c_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    s = RTISolver(ocp, condensing="c", codegen=False)
+    s.init_trajectory(np.full((11, 4), 1e300), np.zeros((10, 1)))
+    res = s.step(np.array([0.0, 0.0, 0.0, 0.0]))
+    assert res.fallback and res.status == "nan_linearization"
+    assert np.all(np.isfinite(res.u0)) and abs(res.u0[0]) <= 0.4

@@ -16,6 +16,9 @@ ENV_IDS: dict[str, tuple[str, int]] = {
     "nmpc_gym/Pendubot-v0": ("nmpc_gym.envs.pendubot:PendubotEnv", 500),
     "nmpc_gym/Crazyflie-v0": ("nmpc_gym.envs.quadrotor:CrazyflieEnv", 1000),
     "nmpc_gym/MikroKopter-v0": ("nmpc_gym.envs.quadrotor:MikroKopterEnv", 1000),
+    # The Pendubot behind the NMPC safety filter (actions are proposals), for training
+    # policies through the filter.
+    "nmpc_gym/PendubotFiltered-v0": ("nmpc_gym.wrappers.safety_filter:make_filtered_pendubot", 500),
 }
 
 

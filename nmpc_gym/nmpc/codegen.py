@@ -21,7 +21,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compile_function"]
+__all__ = ["cache_dir", "compile_c_source", "compile_function"]
 
 CFLAGS = ("-O3", "-march=native", "-fPIC", "-shared")
 
@@ -110,3 +110,58 @@ def compile_function(fun: ca.Function, compiler: str = "gcc") -> tuple[ca.Functi
         )
         return fun, 0.0, False
     return ext, seconds, True
+
+
+def compile_c_source(
+    source: Path, defines: dict[str, int], compiler: str = "gcc"
+) -> tuple[Path | None, float]:
+    """Compile a hand-written C file of the package to a shared library, cached.
+
+    The cache key hashes the source text, the ``-D`` definitions (problem
+    dimensions), the compiler flags and the CPU, exactly like :func:`compile_function`.
+
+    Returns:
+        ``(library path or None, compile_seconds)``; ``None`` (with a warning) when
+        there is no compiler or compiling fails — callers fall back to numpy.
+    """
+    text = Path(source).read_text(encoding="utf-8")
+    dflags = [f"-D{k}={int(v)}" for k, v in sorted(defines.items())]
+    key = hashlib.sha256()
+    key.update(text.encode())
+    key.update(" ".join(CFLAGS + tuple(dflags)).encode())
+    key.update(_cpu_id().encode())
+    digest = key.hexdigest()[:24]
+    folder = cache_dir()
+    lib = folder / f"{Path(source).stem}_{digest}.so"
+    t0 = time.perf_counter()
+    if lib.exists():
+        return lib, 0.0
+    cc = shutil.which(compiler)
+    if cc is None:
+        warnings.warn(
+            f"nmpc_gym: no C compiler {compiler!r} found; using numpy instead of {Path(source).name}",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None, 0.0
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            out = Path(tmp) / lib.name
+            proc = subprocess.run(
+                [cc, *CFLAGS, *dflags, str(source), "-o", str(out), "-lm"],
+                capture_output=True,
+                text=True,
+                timeout=120,
+            )
+            if proc.returncode != 0:
+                raise RuntimeError(proc.stderr[-2000:])
+            os.replace(out, lib)
+    except Exception as exc:
+        warnings.warn(
+            f"nmpc_gym: compiling {Path(source).name} failed ({exc}); using numpy instead",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return None, 0.0
+    return lib, time.perf_counter() - t0

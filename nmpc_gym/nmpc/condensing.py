@@ -19,18 +19,28 @@ so the work is ``O(N^2 nx^2 nu)`` (forward ``T`` recursion) plus ``O(N nx^3)``. 
 column of the constant gives the gradient, the ``dx_0`` columns the dependence on the
 initial state, which only enters in the feedback phase (initial value embedding).
 
-Two implementations with identical arithmetic: :func:`condense_sx` builds a CasADi SX
+Three implementations with identical arithmetic: :func:`condense_sx` builds a CasADi SX
 function (structural zeros keep it ``O(N^2)``; fused with the stage functions and
-compiled it runs in microseconds for small problems), :class:`NumpyCondenser` works
-on preallocated arrays for long horizons where the SX expansion would be too large.
+compiled it runs in microseconds for small problems, but its C code and compile time
+grow as ``O(N^2)``), :class:`NumpyCondenser` works on preallocated arrays, and
+:class:`CCondenser` runs the same recursions in a small hand-written C kernel
+(``condense_kernel.c``, compiled once per problem dimension, horizon at run time)
+that writes the condensed QP straight into the solver's arrays. The C kernel also
+holds an unconstrained Riccati sweep (:meth:`CCondenser.riccati`) used by the solver
+as an exact shortcut when no inequality is active.
 """
 
 from __future__ import annotations
 
+import ctypes
+from pathlib import Path
+
 import casadi as ca
 import numpy as np
 
-__all__ = ["CONDENSED_OUTPUTS", "NumpyCondenser", "condense_sx", "sx_condensing_ops"]
+__all__ = ["CONDENSED_OUTPUTS", "CCondenser", "NumpyCondenser", "condense_sx", "sx_condensing_ops"]
+
+KERNEL_SOURCE = Path(__file__).with_name("condense_kernel.c")
 
 CONDENSED_OUTPUTS = ("Huu", "Hux", "gu", "Gu", "Gx", "gc", "T")
 
@@ -229,3 +239,116 @@ class NumpyCondenser:
             "gc": G[:, nx],
             "T": T[:, :nx, :].reshape((N + 1) * nx, self.nzt),
         }
+
+
+class _CondArgs(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_void_p) for n in (
+        "M", "H", "g", "C", "v", "He", "ge", "Ce", "ve",
+        "Hqp", "Hux", "gu", "Aqp", "Gx", "gc", "K", "kff", "work",
+    )] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
+
+
+def _ptr(a: np.ndarray) -> int:
+    if not (a.flags.c_contiguous or a.flags.f_contiguous):
+        raise ValueError("CCondenser: arrays must be contiguous")
+    if a.dtype != np.float64:
+        raise ValueError("CCondenser: arrays must be float64")
+    return a.ctypes.data
+
+
+class CCondenser:
+    """Full condensing (and an unconstrained Riccati sweep) in compiled C.
+
+    Args:
+        N, nx, nu, ng, ng_e: dimensions.
+        stage: the stage blocks as the (column-major) CasADi buffers hold them:
+            ``M (nx, N(nw+1))``, ``H (nw, N nw)``, ``g (nw, N)``, ``C (ng, N nw)``,
+            ``v (ng, N)``, ``H_e``, ``g_e``, ``C_e (ng_e, nx)``, ``v_e``.
+        Hqp: C-ordered ``(nv, nv)`` array; ``Huu`` is written to its leading block.
+        Aqp: C-ordered ``(nrA, nv)`` array; ``Gu`` of the rows after the first
+            ``skip`` stacked constraint rows is written to its first ``N nu`` columns.
+        skip: number of leading constraint rows left out (stage-0 state bounds).
+        lib: path of the compiled kernel (:meth:`compile`).
+
+    The arrays are bound once (pointers); every call recomputes from their contents.
+    Outputs besides ``Hqp``/``Aqp``: :attr:`Hux` ``(N nu, nx)``, :attr:`gu`,
+    :attr:`Gx` ``(nrA, nx)``, :attr:`gc`.
+    """
+
+    def __init__(self, N, nx, nu, ng, ng_e, stage, Hqp, Aqp, skip, lib):  # noqa: ANN001
+        self.N, self.nx, self.nu, self.ng, self.ng_e = N, nx, nu, ng, ng_e
+        self._lib = ctypes.CDLL(str(lib))
+        d = (ctypes.c_long * 4)()
+        self._lib.dims(d)
+        if tuple(d) != (nx, nu, ng, ng_e):
+            raise ValueError(f"CCondenser: kernel built for {tuple(d)}, need {(nx, nu, ng, ng_e)}")
+        nU = N * nu
+        nrA = N * ng + ng_e - skip
+        if Hqp.shape[0] < nU or not Hqp.flags.c_contiguous or Aqp.shape[0] != nrA or not Aqp.flags.c_contiguous:
+            raise ValueError("CCondenser: Hqp / Aqp have the wrong shape or layout")
+        self.stage = stage  # keep the buffers alive
+        self.Hqp, self.Aqp = Hqp, Aqp
+        self.Hux = np.zeros((nU, nx))
+        self.gu = np.zeros(nU)
+        self.Gx = np.zeros((nrA, nx))
+        self.gc = np.zeros(nrA)
+        self.K = np.zeros((N, nu, nx))
+        self.kff = np.zeros((N, nu))
+        self._lib.work_size.restype = ctypes.c_long
+        self._lib.work_size.argtypes = [ctypes.c_long]
+        self.work = np.zeros(int(self._lib.work_size(N)))
+        a = _CondArgs()
+        for name, arr in zip(("M", "H", "g", "C", "v", "He", "ge", "Ce", "ve"), stage, strict=True):
+            arr = np.asarray(arr)
+            setattr(a, name, _ptr(arr) if arr.size else None)
+        for name in ("Hux", "gu", "Gx", "gc", "K", "kff", "work"):
+            arr = getattr(self, name)
+            setattr(a, name, _ptr(arr) if arr.size else None)
+        a.Hqp = _ptr(Hqp)
+        a.Aqp = _ptr(Aqp) if Aqp.size else None
+        a.N, a.ldh, a.lda, a.skip = N, Hqp.shape[1], max(Aqp.shape[1], 1), skip
+        self._args = a
+        self._ref = ctypes.byref(a)
+        for fn in ("condense", "riccati"):
+            getattr(self._lib, fn).argtypes = [ctypes.c_void_p]
+            getattr(self._lib, fn).restype = ctypes.c_int
+        self._condense = self._lib.condense
+        self._riccati = self._lib.riccati
+        self._forward = self._lib.forward
+        self._forward.argtypes = [ctypes.c_void_p] * 5 + [ctypes.c_int]
+        self._forward.restype = ctypes.c_int
+
+    @staticmethod
+    def compile(nx: int, nu: int, ng: int, ng_e: int) -> tuple[Path | None, float]:
+        """Compile (or find in the cache) the kernel for these dimensions."""
+        from nmpc_gym.nmpc.codegen import compile_c_source
+
+        return compile_c_source(KERNEL_SOURCE, {"NX": nx, "NU": nu, "NG": ng, "NGE": ng_e})
+
+    def condense(self) -> bool:
+        """Condense the bound stage blocks; False if an output is not finite."""
+        return self._condense(self._ref) == 0
+
+    def riccati(self) -> bool:
+        """Unconstrained Riccati backward sweep into :attr:`K`, :attr:`kff`; False if
+        a reduced Hessian ``R + B^T P B`` is not positive definite."""
+        return self._riccati(self._ref) == 0
+
+    def forward_pointers(
+        self, dx0: np.ndarray, dx: np.ndarray, du: np.ndarray, rows: np.ndarray | None = None
+    ) -> tuple:
+        """Bind the arrays of :meth:`forward` once: returns an opaque argument tuple.
+
+        ``rows`` (optional, ``N ng + ng_e``) receives the linearised constraint rows.
+        """
+        nr = self.N * self.ng + self.ng_e
+        if dx0.size != self.nx or dx.size != (self.N + 1) * self.nx or du.size != self.N * self.nu:
+            raise ValueError("CCondenser.forward: wrong sizes")
+        if rows is not None and rows.size != nr:
+            raise ValueError("CCondenser.forward: rows must have N ng + ng_e entries")
+        rp = _ptr(rows) if rows is not None and rows.size else None
+        return (self._ref, _ptr(dx0), _ptr(dx), _ptr(du), rp)
+
+    def forward(self, ptrs: tuple, use_gain: bool) -> None:
+        """``dx_{k+1} = A dx_k + B du_k + c_k``; ``use_gain``: ``du = K dx + kff`` (written)."""
+        self._forward(*ptrs, 1 if use_gain else 0)

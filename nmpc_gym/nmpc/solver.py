@@ -30,7 +30,7 @@ import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
 from nmpc_gym.nmpc.codegen import compile_function
-from nmpc_gym.nmpc.condensing import CONDENSED_OUTPUTS, NumpyCondenser, condense_sx, sx_condensing_ops
+from nmpc_gym.nmpc.condensing import CONDENSED_OUTPUTS, CCondenser, NumpyCondenser, condense_sx, sx_condensing_ops
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.qp import DAQPDense, OSQPDense, OSQPSparse, QPOutput, daqp_available
 from nmpc_gym.nmpc.stages import PREP_OUTPUTS, build_prep
@@ -48,6 +48,10 @@ SX_CONDENSING_LIMIT = {True: 30_000, False: 20_000}
 #: condensed Hessian positive definite (DAQP needs it). Far below any useful ``Z``; an
 #: L1 slack stays exactly zero whenever its constraint can be met.
 SLACK_REG = 1e-8
+
+#: Bound / row violation accepted from the unconstrained Riccati solution before the
+#: QP solver is called instead (far below DAQP's default ``primal_tol = 1e-9``).
+FAST_TOL = 1e-10
 
 
 class RTIStatus(str, Enum):
@@ -122,7 +126,11 @@ class RTISolver:
         codegen: compile the preparation function to C (cached, see
             :mod:`nmpc_gym.nmpc.codegen`); falls back to the CasADi VM with a warning.
         condensing: ``"auto"``, ``"casadi"`` (condensing inside the compiled
-            preparation function) or ``"numpy"`` (structure-exploiting numpy).
+            preparation function), ``"c"`` (the compiled C kernel
+            ``condense_kernel.c``, see :class:`~nmpc_gym.nmpc.condensing.CCondenser`;
+            numpy with a warning if it cannot be compiled) or ``"numpy"``
+            (structure-exploiting numpy). ``"auto"`` uses ``"c"`` when ``codegen`` is
+            on, else ``"casadi"`` for small and ``"numpy"`` for large problems.
         shift: shift the iterate after every feedback (warm start, thesis sec. 2.5).
         qp_options: options of the QP backend (OSQP settings, or DAQP ``iter_limit``,
             ``primal_tol``, ``dual_tol``).
@@ -148,9 +156,9 @@ class RTISolver:
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
         if qp_solver not in QP_SOLVERS:
             raise ValueError(f"RTISolver.qp_solver: expected one of {QP_SOLVERS}, got {qp_solver!r}")
-        if condensing not in ("auto", "casadi", "numpy"):
+        if condensing not in ("auto", "casadi", "numpy", "c"):
             raise ValueError(
-                f"RTISolver.condensing: expected 'auto', 'casadi' or 'numpy', got {condensing!r}"
+                f"RTISolver.condensing: expected 'auto', 'casadi', 'c' or 'numpy', got {condensing!r}"
             )
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
@@ -166,6 +174,14 @@ class RTISolver:
 
         # -- preparation function: mapped stages (+ condensing), compiled -------------------
         ops = sx_condensing_ops(N, nx, nu, ng, ng_e)
+        self.kernel_compile_time = 0.0
+        kernel = None
+        if self.condensed and (condensing == "c" or (condensing == "auto" and codegen)):
+            kernel, self.kernel_compile_time = CCondenser.compile(nx, nu, ng, ng_e)
+            if kernel is not None:
+                condensing = "c"
+            elif condensing == "c":
+                condensing = "numpy"
         if condensing == "auto":
             condensing = "casadi" if ops <= SX_CONDENSING_LIMIT[bool(codegen)] else "numpy"
         self.condensing = condensing if self.condensed else "none"
@@ -192,6 +208,7 @@ class RTISolver:
             self._cond_out["gu"] = self._cond_out["gu"].reshape(-1)
             self._cond_out["gc"] = self._cond_out["gc"].reshape(-1)
         self._np_condenser = NumpyCondenser(N, nx, nu, ng, ng_e) if self.condensing == "numpy" else None
+        self._stage_bufs = tuple(out[k] for k in ("M", "H", "g", "C", "v", "H_e", "g_e", "C_e", "v_e"))
 
         # -- run-time data live directly in the argument buffers of ``prep`` ---------------
         a = dict(zip(("X", "U", "P", "Yref", "Yref_e", "W", "W_e", "DT"), self._prep.args, strict=True))
@@ -271,6 +288,32 @@ class RTISolver:
             self._tmp_r = np.zeros(nr)
             self._zt = np.zeros(nx + 1 + nU)
             self._zt[nx] = 1.0
+
+        # -- compiled condensing kernel (+ unconstrained Riccati shortcut) ---------------
+        self._cc: CCondenser | None = None
+        if self.condensing == "c":
+            try:
+                self._cc = CCondenser(N, nx, nu, ng, ng_e, self._stage_bufs, self._Hqp, self._Aqp, nbx, kernel)
+            except (OSError, ValueError) as exc:
+                warnings.warn(f"nmpc_gym: C condensing kernel unusable ({exc}); using numpy", RuntimeWarning, stacklevel=2)
+                self.condensing = "numpy"
+                self._np_condenser = NumpyCondenser(N, nx, nu, ng, ng_e)
+        if self._cc is not None:
+            self._dx0 = np.zeros(nx)
+            self._dxb = np.zeros((N + 1) * nx)
+            self._dub = np.zeros(nU)
+            self._rowb = np.zeros(N * ng + ng_e)
+            self._dvf = np.zeros(self._Hqp.shape[0])  # fast-path step: slacks stay 0
+            self._fwd = self._cc.forward_pointers(self._dx0, self._dxb, self._dub, self._rowb)
+            self._GxA, self._gcA = self._cc.Gx, self._cc.gc
+            self._lbdu = np.zeros(nU)
+            self._ubdu = np.zeros(nU)
+        #: exact shortcut of the DAQP backend: if the unconstrained Riccati solution of the
+        #: QP satisfies every bound and row, it is the QP solution (slacks zero)
+        self._fast = self._cc is not None and self.qp_solver == "daqp_condensed"
+        self._ric_ok = False
+        self._cond_ready = False
+        self._fast_miss = True
 
         self._prepared = False
         self._initialized = False
@@ -423,7 +466,17 @@ class RTISolver:
         """Preparation phase (Algorithm 1, steps 1-5): returns its duration in microseconds."""
         t0 = time.perf_counter()
         self._prep.eval()
-        if self.condensed:
+        if self._cc is not None:
+            self._ric_ok = self._fast and self._cc.riccati()
+            # condense now unless the Riccati shortcut is expected to hit (it missed
+            # last time, or the reduced Hessians are not positive definite)
+            if self._ric_ok and not self._fast_miss:
+                self._cond_ready = False
+                self._finite = True  # checked when needed (condense / forward sweep)
+            else:
+                self._finite = self._cc.condense()
+                self._cond_ready = True
+        elif self.condensed:
             if self._np_condenser is not None:
                 c = self._np_condenser(
                     self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve
@@ -530,7 +583,60 @@ class RTISolver:
         return res
 
     # ------------------------------------------------------------------------ internals
+    def _qp_step_c(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
+        """Condensed QP with the C kernel: Riccati shortcut, else condensed DAQP/OSQP."""
+        nU, cc = self._nU, self._cc
+        assert cc is not None
+        dx0 = self._dx0
+        np.subtract(x0, self._X[:, 0], out=dx0)
+        lbdu, ubdu = self._lbdu, self._ubdu
+        np.subtract(self._lbu_flat, self._U_flat, out=lbdu)
+        np.subtract(self._ubu_flat, self._U_flat, out=ubdu)
+        if self._ric_ok:
+            t1 = time.perf_counter()
+            cc.forward(self._fwd, True)
+            du = self._dub
+            ok = bool(np.all(du >= lbdu - FAST_TOL) and np.all(du <= ubdu + FAST_TOL))
+            if ok and self._rowb.size:
+                vals = self._rowb[self._rs]
+                ok = bool(np.all(vals >= self._lgA - FAST_TOL) and np.all(vals <= self._ugA + FAST_TOL))
+            tqp = (time.perf_counter() - t1) * 1e6
+            if ok and _finite(du) and _finite(self._dxb):
+                self._fast_miss = False
+                self._dvf[:nU] = du
+                return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, tqp
+            self._fast_miss = True
+        if not self._cond_ready:
+            self._finite = cc.condense()
+            self._cond_ready = True
+        if not self._finite:
+            return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
+        nv = self._Hqp.shape[0]
+        lo, hi, f = self._lo, self._hi, self._fqp
+        lo[:nU] = lbdu
+        hi[:nU] = ubdu
+        np.matmul(cc.Hux, dx0, out=self._tmp_u)
+        np.add(cc.gu, self._tmp_u, out=f[:nU])
+        off = self._tmp_r
+        np.matmul(cc.Gx, dx0, out=off)
+        off += cc.gc
+        np.subtract(self._lgA, off, out=lo[nv:])
+        np.subtract(self._ugA, off, out=hi[nv:])
+        t1 = time.perf_counter()
+        out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
+        tqp = (time.perf_counter() - t1) * 1e6
+        if out.status != "success" or out.v is None:
+            return _map_status(out.status), None, None, out.iters, tqp
+        self._dub[:] = out.v[:nU]
+        cc.forward(self._fwd, False)
+        dx, dv = self._dxb, out.v
+        if not (_finite(dx) and _finite(dv)):
+            return RTIStatus.QP_FAILED, None, None, out.iters, tqp
+        return RTIStatus.SUCCESS, dx, dv, out.iters, tqp
+
     def _qp_step(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
+        if self._cc is not None:
+            return self._qp_step_c(x0)
         if not self._finite:
             return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
         N, nU = self.N, self._nU

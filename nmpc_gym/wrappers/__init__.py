@@ -2,6 +2,18 @@
 
 from __future__ import annotations
 
-from nmpc_gym.wrappers.safety_filter import NMPCSafetyFilter, default_ocp
+from nmpc_gym.wrappers.delay import CommunicationDelay
+from nmpc_gym.wrappers.safety_filter import (
+    PENDUBOT_FILTERED_DEFAULTS,
+    NMPCSafetyFilter,
+    default_ocp,
+    make_filtered_pendubot,
+)
 
-__all__ = ["NMPCSafetyFilter", "default_ocp"]
+__all__ = [
+    "CommunicationDelay",
+    "PENDUBOT_FILTERED_DEFAULTS",
+    "NMPCSafetyFilter",
+    "default_ocp",
+    "make_filtered_pendubot",
+]

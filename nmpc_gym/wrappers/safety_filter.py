@@ -303,3 +303,37 @@ class NMPCSafetyFilter(gym.Wrapper):
             return 0.0
         z = Xp[1:, self._idxbx]
         return float(max(np.max(self._lbx - z), np.max(z - self._ubx), 0.0))
+
+
+#: Filter settings of ``nmpc_gym/PendubotFiltered-v0``: one RTI per 20 ms env step,
+#: 10 shooting intervals of 20 ms (a 200 ms look-ahead), ERK4 with 4 sub-steps (5 ms,
+#: as accurate as the plant's 2 ms steps for this motion), a stiff L2 slack penalty.
+PENDUBOT_FILTERED_DEFAULTS: dict[str, Any] = {
+    "N": 10,
+    "dt": 0.02,
+    "steps": 4,
+    "slack": "l2",
+    "rho": 1e4,
+    "warm_start": "shift",
+}
+
+
+def make_filtered_pendubot(
+    filter_kwargs: dict[str, Any] | None = None, **env_kwargs: Any
+) -> NMPCSafetyFilter:
+    """Entry point of ``nmpc_gym/PendubotFiltered-v0``: the Pendubot behind the filter.
+
+    The action is the *proposed* torque; the filter (action-filter mode) applies the
+    closest torque that keeps the chapter-4 velocity bounds. Train an RL agent on this
+    id to learn a swing-up *through* the filter.
+
+    Args:
+        filter_kwargs: :class:`NMPCSafetyFilter` options, merged over
+            :data:`PENDUBOT_FILTERED_DEFAULTS`.
+        **env_kwargs: :class:`~nmpc_gym.envs.pendubot.PendubotEnv` arguments.
+    """
+    from nmpc_gym.envs.pendubot import PendubotEnv
+
+    return NMPCSafetyFilter(
+        PendubotEnv(**env_kwargs), **{**PENDUBOT_FILTERED_DEFAULTS, **(filter_kwargs or {})}
+    )

@@ -1,0 +1,452 @@
+/* Full condensing (thesis sec. 2.4.1) and an unconstrained Riccati solve of the
+ * multiple-shooting QP, for nmpc_gym.nmpc (loaded with ctypes by condensing.py).
+ *
+ * Compiled once per problem dimension with  -DNX=.. -DNU=.. -DNG=.. -DNGE=..
+ * (compile-time sizes let gcc unroll and vectorise the small products); the
+ * horizon N is a run-time argument. Same arithmetic as NumpyCondenser:
+ *
+ *   backward (Lyapunov)  P_N = H_e, p_N = g_e,  y = P c + p,
+ *       K_k = B^T P A + S,  kc_k = B^T y + r,  D_k = R + B^T P B,
+ *       P <- Q + A^T P A,   p <- q + A^T y;
+ *   forward  T_0 = [I 0 ...],  T_{k+1} = A_k T_k (+ c_k in the constant column,
+ *       B_k in the columns of du_k);   rows_k = [K_k kc_k] [T_k; e],
+ *   Huu = rows (symmetrised, D_k on the diagonal), Hux, gu, and the constraint rows
+ *   G_k = C_k^x T_k (+ C_k^u, + v_k), G_N = C_e T_N (+ v_e).
+ *
+ * All stage blocks are column-major, exactly as the CasADi buffers hold them.
+ */
+#include <math.h>
+#include <string.h>
+
+#ifndef NX
+#error "compile with -DNX=<nx> -DNU=<nu> -DNG=<ng> -DNGE=<ng_e>"
+#endif
+
+#define NW (NX + NU)
+#define LD (((NX) + 3) / 4 * 4) /* padded column length of the T blocks */
+#define NV (LD / 4)                 /* 4-double vectors per padded column */
+#define NUP (((NU) + 3) / 4 * 4)
+#define NVU (NUP / 4)
+#define NGP (NG > 0 ? NG : 1)
+
+/* GCC/clang vector extension: 4 doubles, unaligned loads and stores allowed. */
+typedef double v4d __attribute__((vector_size(32), aligned(8)));
+#define NGEP (NGE > 0 ? NGE : 1)
+
+typedef struct {
+    /* inputs (CasADi prep buffers) */
+    const double *M;   /* nx x N(nw+1) */
+    const double *H;   /* nw x N nw */
+    const double *g;   /* nw x N */
+    const double *C;   /* ng x N nw */
+    const double *v;   /* ng x N */
+    const double *He;  /* nx x nx */
+    const double *ge;  /* nx */
+    const double *Ce;  /* nge x nx */
+    const double *ve;  /* nge */
+    /* condensed outputs */
+    double *Hqp;       /* Huu at Hqp[i*ldh + j] */
+    double *Hux;       /* nU x nx, row-major */
+    double *gu;        /* nU */
+    double *Aqp;       /* Gu of the kept rows at Aqp[r*lda + j] */
+    double *Gx;        /* nrA x nx, row-major */
+    double *gc;        /* nrA */
+    /* Riccati gains */
+    double *K;         /* N x nu x nx (row-major per stage) */
+    double *kff;       /* N x nu */
+    double *work;      /* see work_size() */
+    long N, ldh, lda, skip;
+} cond_args;
+
+long work_size(long N) {
+    long nzt = NX + 1 + N * NU;
+    return 2 * LD * nzt + N * (NU * NX + NU + NU * NU) + 4 * NX * NX + 4 * NX + 64;
+}
+
+long dims(long *out) {
+    out[0] = NX; out[1] = NU; out[2] = NG; out[3] = NGE;
+    return 0;
+}
+
+/* P A, P B, y = P c + p for the stage block M (A | B | c), P column-major. */
+static inline void stage_products(const double *restrict P, const double *restrict p,
+                                  const double *restrict Mk, double *restrict PA,
+                                  double *restrict PB, double *restrict y) {
+    v4d Pp[NX * NV];
+    double *pp = (double *)Pp;
+    for (int l = 0; l < NX; ++l)
+        for (int i = 0; i < LD; ++i) pp[i + l * LD] = i < NX ? P[i + l * NX] : 0.0;
+    for (int j = 0; j < NW + 1; ++j) {
+        v4d acc[NV];
+        for (int v = 0; v < NV; ++v) acc[v] = (v4d){0.0, 0.0, 0.0, 0.0};
+        for (int l = 0; l < NX; ++l) {
+            const double a = Mk[l + j * NX];
+            for (int v = 0; v < NV; ++v) acc[v] += Pp[l * NV + v] * a;
+        }
+        const double *ac = (const double *)acc;
+        double *dst = j < NX ? PA + j * NX : (j < NW ? PB + (j - NX) * NX : y);
+        for (int i = 0; i < NX; ++i) dst[i] = ac[i] + (j == NW ? p[i] : 0.0);
+    }
+}
+
+/* out (NX x n) = base + L R with L given padded (LD x NX, vectors), R (NX x n), all
+ * column-major with leading dimension NX (base may be NULL). */
+static inline void mm_x(int n, double *restrict out, const double *restrict base, int ldb,
+                        const v4d *restrict Lp, const double *restrict R) {
+    for (int j = 0; j < n; ++j) {
+        v4d acc[NV];
+        for (int v = 0; v < NV; ++v) acc[v] = (v4d){0.0, 0.0, 0.0, 0.0};
+        for (int l = 0; l < NX; ++l) {
+            const double r = R[l + j * NX];
+            for (int v = 0; v < NV; ++v) acc[v] += Lp[l * NV + v] * r;
+        }
+        const double *ac = (const double *)acc;
+        for (int i = 0; i < NX; ++i) out[i + j * NX] = ac[i] + (base ? base[i + j * ldb] : 0.0);
+    }
+}
+
+/* the same with NU output rows: out (NU x n, ld NU) = base (ld ldb) + L R, L padded NUP x NX */
+static inline void mm_u(int n, double *restrict out, const double *restrict base, int ldb,
+                        const v4d *restrict Lp, const double *restrict R) {
+    for (int j = 0; j < n; ++j) {
+        v4d acc[NVU];
+        for (int v = 0; v < NVU; ++v) acc[v] = (v4d){0.0, 0.0, 0.0, 0.0};
+        for (int l = 0; l < NX; ++l) {
+            const double r = R[l + j * NX];
+            for (int v = 0; v < NVU; ++v) acc[v] += Lp[l * NVU + v] * r;
+        }
+        const double *ac = (const double *)acc;
+        for (int i = 0; i < NU; ++i) out[i + j * NU] = ac[i] + base[i + j * ldb];
+    }
+}
+
+/* padded transposes of A (LD x NX) and B (NUP x NX) of the stage block */
+static inline void transposes_padded(const double *restrict Mk, v4d *restrict Atp, v4d *restrict Btp) {
+    double *at = (double *)Atp, *bt = (double *)Btp;
+    for (int l = 0; l < NX; ++l) {
+        for (int i = 0; i < LD; ++i) at[i + l * LD] = i < NX ? Mk[l + i * NX] : 0.0;
+        for (int i = 0; i < NUP; ++i) bt[i + l * NUP] = i < NU ? Mk[l + (NX + i) * NX] : 0.0;
+    }
+}
+
+static int all_finite(const double *x, long n) {
+    double acc[8] = {0, 0, 0, 0, 0, 0, 0, 0};
+    long i = 0;
+    for (; i + 8 <= n; i += 8)
+        for (int j = 0; j < 8; ++j) acc[j] += x[i + j] - x[i + j];
+    for (; i < n; ++i) acc[0] += x[i] - x[i];
+    double s = 0.0;
+    for (int j = 0; j < 8; ++j) s += acc[j];
+    return s == 0.0;
+}
+
+int condense(cond_args *a) {
+    const long N = a->N;
+    const long nU = N * NU;
+    const long nzt = NX + 1 + nU;
+    double *w = a->work;
+    double *T0 = w; w += LD * nzt;
+    double *T1 = w; w += LD * nzt;
+    double *Kx = w; w += N * NU * NX;   /* col-major nu x nx per stage */
+    double *kc = w; w += N * NU;
+    double *D = w; w += N * NU * NU;    /* col-major */
+    double *P = w; w += NX * NX;
+    double *Pn = w; w += NX * NX;
+    double *PA = w; w += NX * NX;
+    double *PB = w; w += NX * NU + NX;
+    double *p = w; w += NX;
+    double *pn = w; w += NX;
+    double *y = w; w += NX;
+
+    /* ---- backward Lyapunov recursion ---- */
+    memcpy(P, a->He, sizeof(double) * NX * NX);
+    memcpy(p, a->ge, sizeof(double) * NX);
+    for (long k = N - 1; k >= 0; --k) {
+        const double *Mk = a->M + k * NX * (NW + 1);
+        const double *Hk = a->H + k * NW * NW;
+        const double *gk = a->g + k * NW;
+        stage_products(P, p, Mk, PA, PB, y);
+        double *K = Kx + k * NU * NX, *kk = kc + k * NU, *Dk = D + k * NU * NU;
+        v4d Atp[NX * NV], Btp[NX * NVU];
+        transposes_padded(Mk, Atp, Btp);
+        mm_u(NX, K, Hk + NX, NW, Btp, PA);                 /* S + B^T P A */
+        mm_u(1, kk, gk + NX, NW, Btp, y);                  /* r + B^T y */
+        mm_u(NU, Dk, Hk + NX + NX * NW, NW, Btp, PB);      /* R + B^T P B */
+        if (k == 0) break; /* P_0 is not needed */
+        mm_x(NX, Pn, Hk, NW, Atp, PA);                     /* Q + A^T P A */
+        mm_x(1, pn, gk, NW, Atp, y);                       /* q + A^T y */
+        double *t = P; P = Pn; Pn = t;
+        t = p; p = pn; pn = t;
+    }
+
+    /* ---- forward recursion of T, Hessian and constraint rows ---- */
+    double *T = T0, *Tn = T1;
+    for (int c = 0; c <= NX; ++c)
+        for (int i = 0; i < LD; ++i) T[i + c * LD] = (i == c) ? 1.0 : 0.0;
+    v4d Apv[NX * NV];
+    double *Ap = (double *)Apv;
+    for (int i = 0; i < LD * NX; ++i) Ap[i] = 0.0;
+    double *Hqp = a->Hqp;
+    const long ldh = a->ldh, lda = a->lda, skip = a->skip;
+    for (long k = 0; k <= N; ++k) {
+        const long pk = NX + 1 + k * NU; /* nonzero columns of T_k */
+        if (k < N) {
+            /* Hessian rows of du_k */
+            const double *K = Kx + k * NU * NX, *kk = kc + k * NU, *Dk = D + k * NU * NU;
+            v4d Kp[NX * NVU];
+            double *kp = (double *)Kp;
+            for (int l = 0; l < NX; ++l)
+                for (int i = 0; i < NUP; ++i) kp[i + l * NUP] = i < NU ? K[i + l * NU] : 0.0;
+            for (long c = 0; c < pk; ++c) {
+                v4d ov[NVU];
+                for (int v = 0; v < NVU; ++v) ov[v] = (v4d){0.0, 0.0, 0.0, 0.0};
+                const double *Tc = T + c * LD;
+                for (int l = 0; l < NX; ++l) {
+                    const double t = Tc[l];
+                    for (int v = 0; v < NVU; ++v) ov[v] += Kp[l * NVU + v] * t;
+                }
+                const double *out = (const double *)ov;
+                const long r0 = k * NU;
+                if (c > NX) {
+                    const long cu = c - NX - 1;
+                    for (int i = 0; i < NU; ++i) {
+                        Hqp[(r0 + i) * ldh + cu] = out[i];
+                        Hqp[cu * ldh + r0 + i] = out[i];
+                    }
+                } else if (c < NX) {
+                    for (int i = 0; i < NU; ++i) a->Hux[(r0 + i) * NX + c] = out[i];
+                } else {
+                    for (int i = 0; i < NU; ++i) a->gu[r0 + i] = out[i] + kk[i];
+                }
+            }
+            for (int i = 0; i < NU; ++i)
+                for (int j = 0; j < NU; ++j) {
+                    Hqp[(k * NU + i) * ldh + k * NU + j] = Dk[i + j * NU];
+                }
+        }
+        /* constraint rows of stage k (terminal rows at k = N) */
+        const int ng = k < N ? NG : NGE;
+        if (ng > 0) {
+            const double *Ck = k < N ? a->C + k * NG * NW : a->Ce;
+            const double *vk = k < N ? a->v + k * NG : a->ve;
+            const long rbase = k * NG;
+            for (long c = 0; c < pk; ++c) {
+                double out[NGP > NGEP ? NGP : NGEP];
+                for (int i = 0; i < ng; ++i) out[i] = 0.0;
+                const double *Tc = T + c * LD;
+                for (int l = 0; l < NX; ++l) {
+                    const double t = Tc[l];
+                    for (int i = 0; i < ng; ++i) out[i] += Ck[i + l * ng] * t;
+                }
+                for (int i = 0; i < ng; ++i) {
+                    const long r = rbase + i;
+                    if (r < skip) continue;
+                    const long ra = r - skip;
+                    if (c < NX) a->Gx[ra * NX + c] = out[i];
+                    else if (c == NX) a->gc[ra] = out[i] + vk[i];
+                    else a->Aqp[ra * lda + (c - NX - 1)] = out[i];
+                }
+            }
+            if (k < N) {
+                for (int i = 0; i < ng; ++i) {
+                    const long r = rbase + i;
+                    if (r < skip) continue;
+                    for (int j = 0; j < NU; ++j) {
+                        const double cu = Ck[i + (NX + j) * ng];
+                        a->Aqp[(r - skip) * lda + k * NU + j] = cu;
+                    }
+                }
+            }
+        }
+        if (k == N) break;
+        /* T_{k+1} = A_k T_k, + c_k, + B_k */
+        const double *Mk = a->M + k * NX * (NW + 1);
+        for (int l = 0; l < NX; ++l)
+            for (int i = 0; i < NX; ++i) Ap[i + l * LD] = Mk[i + l * NX];
+        const v4d *Av = (const v4d *)Ap;
+        long c = 0;
+        for (; c + 1 < pk; c += 2) {
+            v4d o0[NV], o1[NV];
+            for (int v = 0; v < NV; ++v) { o0[v] = (v4d){0.0, 0.0, 0.0, 0.0}; o1[v] = o0[v]; }
+            const double *t0 = T + c * LD, *t1 = T + (c + 1) * LD;
+            for (int l = 0; l < NX; ++l) {
+                const double s0 = t0[l], s1 = t1[l];
+                for (int v = 0; v < NV; ++v) { o0[v] += Av[l * NV + v] * s0; o1[v] += Av[l * NV + v] * s1; }
+            }
+            v4d *d0 = (v4d *)(Tn + c * LD), *d1 = (v4d *)(Tn + (c + 1) * LD);
+            for (int v = 0; v < NV; ++v) { d0[v] = o0[v]; d1[v] = o1[v]; }
+        }
+        for (; c < pk; ++c) {
+            v4d o0[NV];
+            for (int v = 0; v < NV; ++v) o0[v] = (v4d){0.0, 0.0, 0.0, 0.0};
+            const double *t0 = T + c * LD;
+            for (int l = 0; l < NX; ++l) {
+                const double s0 = t0[l];
+                for (int v = 0; v < NV; ++v) o0[v] += Av[l * NV + v] * s0;
+            }
+            v4d *d0 = (v4d *)(Tn + c * LD);
+            for (int v = 0; v < NV; ++v) d0[v] = o0[v];
+        }
+        for (int i = 0; i < NX; ++i) Tn[i + NX * LD] += Mk[i + NW * NX];
+        for (int j = 0; j < NU; ++j) {
+            for (int i = 0; i < NX; ++i) Tn[i + (pk + j) * LD] = Mk[i + (NX + j) * NX];
+            for (int i = NX; i < LD; ++i) Tn[i + (pk + j) * LD] = 0.0;
+        }
+        double *t = T; T = Tn; Tn = t;
+    }
+    /* all outputs finite? (x - x is NaN exactly for inf / NaN; independent lanes) */
+    const long nrA = N * NG + NGE - skip;
+    int bad = !all_finite(a->gu, nU) || !all_finite(a->Hux, nU * NX);
+    for (long i = 0; i < nU && !bad; ++i) bad = !all_finite(Hqp + i * ldh, nU);
+    if (nrA > 0) {
+        bad = bad || !all_finite(a->Gx, nrA * NX) || !all_finite(a->gc, nrA);
+        for (long i = 0; i < nrA && !bad; ++i) bad = !all_finite(a->Aqp + i * lda, nU);
+    }
+    return bad;
+}
+
+/* Unconstrained Riccati factorisation (backward sweep) of the multiple-shooting QP
+ * without inequality constraints: du_k = K_k dx_k + kff_k. Returns 0, or k+1 if the
+ * reduced Hessian R + B^T P B of stage k is not positive definite. */
+int riccati(cond_args *a) {
+    const long N = a->N;
+    double *w = a->work;
+    double *P = w; w += NX * NX;
+    double *Pn = w; w += NX * NX;
+    double *PA = w; w += NX * NX;
+    double *PB = w; w += NX * NU + NX;
+    double *p = w; w += NX;
+    double *pn = w; w += NX;
+    double *y = w; w += NX;
+    memcpy(P, a->He, sizeof(double) * NX * NX);
+    memcpy(p, a->ge, sizeof(double) * NX);
+    for (long k = N - 1; k >= 0; --k) {
+        const double *Mk = a->M + k * NX * (NW + 1);
+        const double *Hk = a->H + k * NW * NW;
+        const double *gk = a->g + k * NW;
+        stage_products(P, p, Mk, PA, PB, y);
+        double Rb[NU * NU], Sb[NU * NX], rb[NU]; /* column-major */
+        v4d Atp[NX * NV], Btp[NX * NVU];
+        transposes_padded(Mk, Atp, Btp);
+        mm_u(NX, Sb, Hk + NX, NW, Btp, PA);
+        mm_u(1, rb, gk + NX, NW, Btp, y);
+        mm_u(NU, Rb, Hk + NX + NX * NW, NW, Btp, PB);
+        /* Cholesky Rb = L L^T (lower, in place) */
+        double scale = 0.0;
+        for (int i = 0; i < NU; ++i) scale = fmax(scale, fabs(Rb[i + i * NU]));
+        for (int j = 0; j < NU; ++j) {
+            double d = Rb[j + j * NU];
+            for (int l = 0; l < j; ++l) d -= Rb[j + l * NU] * Rb[j + l * NU];
+            if (!(d > 1e-12 * scale) || !isfinite(d)) return (int)k + 1;
+            d = sqrt(d);
+            Rb[j + j * NU] = d;
+            for (int i = j + 1; i < NU; ++i) {
+                double s = Rb[i + j * NU];
+                for (int l = 0; l < j; ++l) s -= Rb[i + l * NU] * Rb[j + l * NU];
+                Rb[i + j * NU] = s / d;
+            }
+        }
+        /* K = -Rb^{-1} Sb, kff = -Rb^{-1} rb (columns of Sb, then rb) */
+        double *K = a->K + k * NU * NX, *kf = a->kff + k * NU;
+        double X[NU * (NX + 1)];
+        for (int j = 0; j <= NX; ++j) {
+            double col[NU];
+            for (int i = 0; i < NU; ++i) col[i] = j < NX ? Sb[i + j * NU] : rb[i];
+            for (int i = 0; i < NU; ++i) { /* forward L z = col */
+                double s = col[i];
+                for (int l = 0; l < i; ++l) s -= Rb[i + l * NU] * col[l];
+                col[i] = s / Rb[i + i * NU];
+            }
+            for (int i = NU - 1; i >= 0; --i) { /* backward L^T x = z */
+                double s = col[i];
+                for (int l = i + 1; l < NU; ++l) s -= Rb[l + i * NU] * col[l];
+                col[i] = s / Rb[i + i * NU];
+            }
+            for (int i = 0; i < NU; ++i) X[i + j * NU] = -col[i];
+        }
+        for (int i = 0; i < NU; ++i) {
+            for (int j = 0; j < NX; ++j) K[i * NX + j] = X[i + j * NU]; /* row-major */
+            kf[i] = X[i + NX * NU];
+        }
+        if (k == 0) break;
+        /* P <- Q + A^T P A + Sb^T K,  p <- q + A^T y + Sb^T kff */
+        double SbT[NX * NU];
+        for (int i = 0; i < NX; ++i)
+            for (int l = 0; l < NU; ++l) SbT[i + l * NX] = Sb[l + i * NU];
+        mm_x(NX, Pn, Hk, NW, Atp, PA);
+        mm_x(1, pn, gk, NW, Atp, y);
+        for (int j = 0; j <= NX; ++j) {
+            double *dst = j < NX ? Pn + j * NX : pn;
+            for (int l = 0; l < NU; ++l) {
+                const double xl = X[l + j * NU];
+                for (int i = 0; i < NX; ++i) dst[i] += SbT[i + l * NX] * xl;
+            }
+        }
+        for (int j = 0; j < NX; ++j)
+            for (int i = 0; i < j; ++i) {
+                const double s = 0.5 * (Pn[i + j * NX] + Pn[j + i * NX]);
+                Pn[i + j * NX] = s;
+                Pn[j + i * NX] = s;
+            }
+        double *t = P; P = Pn; Pn = t;
+        t = p; p = pn; pn = t;
+    }
+    return 0;
+}
+
+/* Forward sweep dx_{k+1} = A_k dx_k + B_k du_k + c_k from dx_0. With use_gain the
+ * inputs are the Riccati feedback du_k = K_k dx_k + kff_k (written to du), else du
+ * is given. dx is (N+1) x nx (stage-major), du N x nu. If rows is not NULL, the
+ * linearised constraint rows v_k + C_k (dx_k, du_k) and v_e + C_e dx_N are written
+ * to it (N ng + ng_e values, stage-major). */
+int forward(cond_args *a, const double *dx0, double *dx, double *du, double *rows, int use_gain) {
+    const long N = a->N;
+    for (int i = 0; i < NX; ++i) dx[i] = dx0[i];
+    for (long k = 0; k < N; ++k) {
+        const double *Mk = a->M + k * NX * (NW + 1);
+        const double *x = dx + k * NX;
+        double *u = du + k * NU;
+        if (use_gain) {
+            const double *K = a->K + k * NU * NX, *kf = a->kff + k * NU;
+            for (int i = 0; i < NU; ++i) {
+                double s = kf[i];
+                for (int l = 0; l < NX; ++l) s += K[i * NX + l] * x[l];
+                u[i] = s;
+            }
+        }
+        double o[NX];
+        for (int i = 0; i < NX; ++i) o[i] = Mk[i + NW * NX];
+        for (int l = 0; l < NX; ++l) {
+            const double s = x[l];
+            for (int i = 0; i < NX; ++i) o[i] += Mk[i + l * NX] * s;
+        }
+        for (int j = 0; j < NU; ++j) {
+            const double s = u[j];
+            for (int i = 0; i < NX; ++i) o[i] += Mk[i + (NX + j) * NX] * s;
+        }
+        for (int i = 0; i < NX; ++i) dx[(k + 1) * NX + i] = o[i];
+#if NG > 0
+        if (rows) {
+            const double *Ck = a->C + k * NG * NW;
+            double r[NG];
+            for (int i = 0; i < NG; ++i) r[i] = a->v[k * NG + i];
+            for (int l = 0; l < NW; ++l) {
+                const double s = l < NX ? x[l] : u[l - NX];
+                for (int i = 0; i < NG; ++i) r[i] += Ck[i + l * NG] * s;
+            }
+            for (int i = 0; i < NG; ++i) rows[k * NG + i] = r[i];
+        }
+#endif
+    }
+#if NGE > 0
+    if (rows) {
+        const double *x = dx + N * NX;
+        for (int i = 0; i < NGE; ++i) {
+            double r = a->ve[i];
+            for (int l = 0; l < NX; ++l) r += a->Ce[i + l * NGE] * x[l];
+            rows[N * NG + i] = r;
+        }
+    }
+#endif
+    return 0;
+}
