@@ -48,6 +48,16 @@ def _bench(args: argparse.Namespace, rest: list[str]) -> int:
     return 0
 
 
+def _crazyflie(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.crazyflie import run_experiment
+
+    run_experiment(
+        args.name, args.out, quick=args.quick, codegen=not args.no_codegen,
+        show_progress=not args.no_progress,
+    )  # fmt: skip
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``nmpc-gym`` console script."""
     parser = argparse.ArgumentParser(prog="nmpc-gym", description=__doc__)
@@ -64,6 +74,18 @@ def main(argv: list[str] | None = None) -> int:
 
     p = sub.add_parser("train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False)
     p.set_defaults(func=_train, forward=True)
+
+    from nmpc_gym.experiments import CRAZYFLIE_EXPERIMENTS
+
+    p = sub.add_parser(
+        "crazyflie", help="thesis ch. 5 experiments (writes PNG + JSON + CSV to --out)"
+    )
+    p.add_argument("name", choices=[*CRAZYFLIE_EXPERIMENTS, "all"])
+    p.add_argument("--out", default="results/crazyflie", help="output folder")
+    p.add_argument("--quick", action="store_true", help="seconds-long version (tests)")
+    p.add_argument("--no-codegen", action="store_true", help="CasADi VM, no C compiler")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.set_defaults(func=_crazyflie)
 
     p = sub.add_parser("bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)")
     p.add_argument("name")

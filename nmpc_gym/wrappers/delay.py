@@ -103,8 +103,11 @@ class CommunicationDelay(gym.Wrapper):
         if not isinstance(env.action_space, gym.spaces.Box):
             raise TypeError(f"CommunicationDelay: needs a Box action space, got {env.action_space}")
         self.dt = float(base.dt)
-        for name, v in (("measurement_delay", measurement_delay),
-                        ("actuation_delay", actuation_delay), ("jitter", jitter)):  # fmt: skip
+        for name, v in (
+            ("measurement_delay", measurement_delay),
+            ("actuation_delay", actuation_delay),
+            ("jitter", jitter),
+        ):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"CommunicationDelay: {name} must be finite and >= 0, got {v}")
         a = actuation_delay / self.dt
@@ -114,7 +117,7 @@ class CommunicationDelay(gym.Wrapper):
                 f"of control periods (dt={self.dt} s); put the fraction on measurement_delay "
                 "(only the round-trip time matters to a compensator, thesis sec. 5.3.1)"
             )
-        self.actuation_steps = int(round(a))
+        self.actuation_steps = round(a)
         self.actuation_delay = self.actuation_steps * self.dt
         self.measurement_delay = float(measurement_delay)
         self.jitter = float(jitter)
@@ -128,7 +131,7 @@ class CommunicationDelay(gym.Wrapper):
         self.initial_action = np.asarray(initial_action, dtype=np.float64).reshape(model.nu)
         self._seed = seed
         self._rng = np.random.default_rng(seed)
-        n_hist = int(math.ceil((self.measurement_delay + self.jitter) / self.dt)) + 3
+        n_hist = math.ceil((self.measurement_delay + self.jitter) / self.dt) + 3
         self._xs: deque[np.ndarray] = deque(maxlen=n_hist)  # x_k, k = n - len + 1 .. n
         # _us[i]: the input applied from _xs[i] on (the newest entry is not known yet)
         self._us: deque[np.ndarray] = deque(maxlen=n_hist)
@@ -161,11 +164,13 @@ class CommunicationDelay(gym.Wrapper):
         """
         dt = float(env.unwrapped.dt)
         if unit not in ("s", "periods"):
-            raise ValueError(f"CommunicationDelay.from_rtt: unit must be 's' or 'periods', got {unit!r}")
+            raise ValueError(
+                f"CommunicationDelay.from_rtt: unit must be 's' or 'periods', got {unit!r}"
+            )
         rtt_s = float(rtt) * (dt if unit == "periods" else 1.0)
         if not np.isfinite(rtt_s) or rtt_s < 0:
             raise ValueError(f"CommunicationDelay.from_rtt: rtt must be finite and >= 0, got {rtt}")
-        whole = int(math.floor(rtt_s / dt + 1e-9))
+        whole = math.floor(rtt_s / dt + 1e-9)
         a = whole // 2 if actuation_steps is None else int(actuation_steps)
         if a < 0 or a * dt > rtt_s + 1e-12:
             raise ValueError(
@@ -258,11 +263,9 @@ class CommunicationDelay(gym.Wrapper):
         if self._frac_fun is None or self._frac_plant is not plant:
             hs = ca.SX.sym("h")
             xn = erk4(plant.f, plant.x, plant.u, hs, 1)
-            self._frac_fun = BufferedFunction(
-                ca.Function("F_frac", [plant.x, plant.u, hs], [xn])
-            )
+            self._frac_fun = BufferedFunction(ca.Function("F_frac", [plant.x, plant.u, hs], [xn]))
             self._frac_plant = plant
-        sub = max(1, int(math.ceil(self.env.unwrapped.substeps * h / self.dt - 1e-9)))
+        sub = max(1, math.ceil(self.env.unwrapped.substeps * h / self.dt - 1e-9))
         hh = h / sub
         for _ in range(sub):
             x = self._frac_fun(x, u, hh)[0].copy()

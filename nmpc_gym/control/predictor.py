@@ -1,0 +1,261 @@
+"""Delay compensation by state prediction over the round-trip time (thesis sec. 5.3.1).
+
+With a measurement delay ``tau_1`` and an actuation delay ``tau_2``, the input a
+controller sends now acts on the plant ``tau_2`` from now, and the state it gets
+is ``tau_1`` old. Over the interval between the two the plant is driven by inputs
+the controller has *already sent* (in the last ``tau_r = tau_1 + tau_2`` seconds),
+so ERK4 integration of the model from the measurement over ``tau_r`` with those
+inputs yields the state at which the new input starts to act: the controller can
+then be designed delay-free. Only the RTT enters (``tau_1`` and ``tau_2``
+separately do not): the predictor needs no clock synchronisation.
+
+:class:`StatePredictor` does the prediction for any model, RTT (whole periods or
+any duration, also time-varying), :class:`RTTEstimator` turns measured RTT samples
+into the RTT to compensate (the online estimation of thesis ch. 8), and
+:class:`DelayCompensated` puts a predictor in front of any controller.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym.models.base import Model, erk4
+
+__all__ = ["DelayCompensated", "RTTEstimator", "StatePredictor"]
+
+_EPS = 1e-9
+
+
+class StatePredictor:
+    """Forward ERK4 prediction of the state over the RTT with the inputs already sent.
+
+    Call :meth:`push` with every input sent to the plant (once per control period)
+    and :meth:`predict` with each new (delayed) measurement.
+
+    Timing: at period ``n`` the measurement is ``x(t_n - tau_1)``, the inputs sent
+    are ``u_0 .. u_{n-1}`` (``u_j`` sent at ``t_j``, acting from ``t_j + tau_2`` for
+    one period). With ``tau_r = (M + f) dt`` (``M`` whole periods, ``0 <= f < 1``)
+    the prediction integrates ``u_{n-M-1}`` for ``f dt`` and ``u_{n-M} .. u_{n-1}``
+    for one period each, and returns ``x(t_n + tau_2)``.
+
+    Args:
+        model: the prediction model (e.g. ``env.unwrapped.model``).
+        dt: control period [s].
+        rtt: round-trip time to compensate [s] (overridable per call).
+        substeps: ERK4 sub-steps per full period (the env's ``substeps`` makes a
+            whole-period prediction with the true model match the simulator to
+            round-off); a fraction of a period uses proportionally fewer (>= 1).
+        u_init: the input assumed before the first :meth:`push` (default: the hover
+            input if the model has ``hover()``, else zeros clipped to the bounds).
+        max_rtt: longest RTT the input buffer must cover [s] (default ``max(4 rtt,
+            10 dt)``); a longer RTT raises ``ValueError``.
+        clip: saturate buffered inputs at the model's bounds (the plant does).
+
+    Example:
+        >>> from nmpc_gym.models import Crazyflie
+        >>> cf = Crazyflie()
+        >>> pred = StatePredictor(cf, dt=0.015, rtt=0.06)
+        >>> x, u = cf.hover((0.0, 0.0, 1.0))
+        >>> bool(abs(pred.predict(x) - x).max() < 1e-12)   # hover stays hover
+        True
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        dt: float,
+        rtt: float = 0.0,
+        substeps: int = 3,
+        u_init: Any = None,
+        max_rtt: float | None = None,
+        clip: bool = True,
+    ) -> None:
+        if not isinstance(model, Model):
+            raise TypeError(
+                f"StatePredictor: model must be a nmpc_gym Model, got {type(model).__name__}"
+            )
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"StatePredictor: dt must be positive, got {dt}")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"StatePredictor: substeps must be a positive integer, got {substeps}")
+        self.model = model
+        self.dt = float(dt)
+        self.substeps = int(substeps)
+        self.rtt = self._check_rtt(rtt)
+        self.max_rtt = float(max(4 * self.rtt, 10 * self.dt) if max_rtt is None else max_rtt)
+        if u_init is None:
+            u_init = model.hover()[1] if hasattr(model, "hover") else np.zeros(model.nu)
+        self.clip = bool(clip)
+        self._lo, self._hi = model.u_min.astype(float), model.u_max.astype(float)
+        self.u_init = self._clip(model.check_input(u_init, "StatePredictor u_init"))
+        self._F = model.simulator(self.dt, self.substeps)
+        h = ca.SX.sym("h")
+        self._Fh = BufferedFunction(
+            ca.Function("F_h", [model.x, model.u, h], [erk4(model.f, model.x, model.u, h, 1)])
+        )
+        self._buf: deque[np.ndarray] = deque(maxlen=math.ceil(self.max_rtt / self.dt) + 2)
+        self.reset()
+
+    def _check_rtt(self, rtt: float) -> float:
+        rtt = float(rtt)
+        if not np.isfinite(rtt) or rtt < 0:
+            raise ValueError(f"StatePredictor: rtt must be finite and >= 0, got {rtt}")
+        return rtt
+
+    def _clip(self, u: np.ndarray) -> np.ndarray:
+        return np.clip(u, self._lo, self._hi) if self.clip else u
+
+    def reset(self, u_init: Any = None) -> None:
+        """Forget the sent inputs (the buffer is refilled with ``u_init``)."""
+        if u_init is not None:
+            self.u_init = self._clip(self.model.check_input(u_init, "StatePredictor u_init"))
+        self._buf.clear()
+        for _ in range(self._buf.maxlen or 0):
+            self._buf.append(self.u_init.copy())
+
+    def push(self, u: Any) -> None:
+        """Record the input sent in this control period."""
+        self._buf.append(self._clip(self.model.check_input(u, "StatePredictor input")))
+
+    @property
+    def inputs(self) -> np.ndarray:
+        """The buffered inputs, oldest first ``(len, nu)``."""
+        return np.array(self._buf)
+
+    def predict(self, x: Any, rtt: float | None = None) -> np.ndarray:
+        """The state ``rtt`` seconds after the measurement ``x`` (default ``self.rtt``)."""
+        x = self.model.check_state(x, "StatePredictor measurement")
+        rtt = self.rtt if rtt is None else self._check_rtt(rtt)
+        if rtt > self.max_rtt + _EPS:
+            raise ValueError(
+                f"StatePredictor: rtt={rtt:.4g} s exceeds max_rtt={self.max_rtt:.4g} s "
+                "(the input buffer); construct the predictor with a larger max_rtt"
+            )
+        s = rtt / self.dt
+        M = math.floor(s + _EPS)
+        f = s - M
+        buf = self._buf
+        n = len(buf)
+        if f > _EPS:  # the partial first period
+            sub = max(1, math.ceil(self.substeps * f - _EPS))
+            h = f * self.dt / sub
+            u = buf[n - M - 1]
+            for _ in range(sub):
+                x = self._Fh(x, u, h)[0].copy()
+        F, Fx, Fu, Fo = self._F, self._F.args[0], self._F.args[1], self._F.res[0]
+        Fx[:] = x
+        for j in range(n - M, n):
+            Fu[:] = buf[j]
+            F.eval()
+            Fx[:] = Fo
+        return Fx.copy()
+
+
+class RTTEstimator:
+    """Online RTT estimate from measured round trips (thesis ch. 8, future work).
+
+    Keeps the last ``window`` samples and returns their median (robust to the odd
+    late packet) or, with ``method="ema"``, an exponential moving average with
+    weight ``alpha``; before the first sample it returns ``initial``.
+
+    Args:
+        initial: estimate before any sample [s].
+        window: number of samples kept (median).
+        method: ``"median"`` or ``"ema"``.
+        alpha: EMA weight of a new sample, in (0, 1].
+    """
+
+    def __init__(
+        self, initial: float = 0.0, window: int = 20, method: str = "median", alpha: float = 0.2
+    ) -> None:
+        if method not in ("median", "ema"):
+            raise ValueError(f"RTTEstimator: method must be 'median' or 'ema', got {method!r}")
+        if window < 1 or not 0 < alpha <= 1:
+            raise ValueError("RTTEstimator: need window >= 1 and 0 < alpha <= 1")
+        self.initial = float(initial)
+        self.method = method
+        self.alpha = float(alpha)
+        self._samples: deque[float] = deque(maxlen=int(window))
+        self._ema = self.initial
+
+    def update(self, rtt: float) -> float:
+        """Add a measured RTT [s]; return the new estimate."""
+        rtt = float(rtt)
+        if not np.isfinite(rtt) or rtt < 0:
+            raise ValueError(f"RTTEstimator: RTT samples must be finite and >= 0, got {rtt}")
+        self._ema = rtt if not self._samples else self.alpha * rtt + (1 - self.alpha) * self._ema
+        self._samples.append(rtt)
+        return self.value
+
+    @property
+    def value(self) -> float:
+        """Current estimate [s]."""
+        if not self._samples:
+            return self.initial
+        return float(np.median(self._samples)) if self.method == "median" else self._ema
+
+    def reset(self) -> None:
+        """Forget the samples."""
+        self._samples.clear()
+        self._ema = self.initial
+
+
+class DelayCompensated:
+    """Any controller ``(x, t) -> u`` made delay-free by a :class:`StatePredictor`.
+
+    ``__call__(x_meas, t_meas, rtt=None)``: predict the state ``rtt`` after the
+    measurement, call ``controller(x_pred, t_meas + rtt)`` (the reference is sampled
+    at the time the input starts to act), push the input into the predictor, return
+    it. With an :class:`RTTEstimator`, each measured ``rtt`` passed in updates it and
+    the *estimate* is compensated (online RTT); without, a passed ``rtt`` is used as
+    is, else the predictor's nominal one.
+
+    Args:
+        controller: callable ``(x, t) -> u`` (e.g. :class:`~nmpc_gym.control.PositionNMPC`
+            or :class:`~nmpc_gym.control.PositionLQR`); a ``reset()`` method, if any, is
+            called by :meth:`reset`.
+        predictor: the state predictor.
+        estimator: optional online RTT estimator.
+    """
+
+    def __init__(
+        self,
+        controller: Callable[..., Any],
+        predictor: StatePredictor,
+        estimator: RTTEstimator | None = None,
+    ) -> None:
+        self.controller = controller
+        self.predictor = predictor
+        self.estimator = estimator
+        self.last_prediction: np.ndarray | None = None
+        self.last_rtt = predictor.rtt
+
+    def __call__(self, x: Any, t: float = 0.0, rtt: float | None = None) -> np.ndarray:
+        if self.estimator is not None:
+            if rtt is not None:
+                self.estimator.update(rtt)
+            rtt = self.estimator.value
+        elif rtt is None:
+            rtt = self.predictor.rtt
+        x_pred = self.predictor.predict(x, rtt)
+        u = np.asarray(self.controller(x_pred, float(t) + rtt), dtype=float)
+        self.predictor.push(u)
+        self.last_prediction = x_pred
+        self.last_rtt = float(rtt)
+        return u
+
+    def reset(self, *args: Any, **kwargs: Any) -> None:
+        """Reset the predictor, the estimator and (if it can) the controller."""
+        self.predictor.reset()
+        if self.estimator is not None:
+            self.estimator.reset()
+        reset = getattr(self.controller, "reset", None)
+        if callable(reset):
+            reset(*args, **kwargs)

@@ -1,0 +1,141 @@
+"""Shared helpers of the experiment scripts: output folders, JSON/CSV/PNG writers, progress."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import platform
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "environment_info",
+    "new_figure",
+    "output_dir",
+    "progress",
+    "save_figure",
+    "to_jsonable",
+    "write_csv",
+    "write_json",
+]
+
+
+def output_dir(path: str | Path) -> Path:
+    """Create (if needed) and return the output folder."""
+    out = Path(path).expanduser()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def to_jsonable(obj: Any) -> Any:
+    """Numpy scalars/arrays, paths and non-finite floats made JSON-safe (NaN/inf -> None)."""
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return to_jsonable(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, (np.integer, int)):
+        return int(obj)
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj if obj is None or isinstance(obj, str) else str(obj)
+
+
+def write_json(path: str | Path, data: Any) -> Path:
+    """Write ``data`` as indented JSON (see :func:`to_jsonable`)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(to_jsonable(data), indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def write_csv(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    """Write rows (numbers are written with ``repr`` precision)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(list(header))
+        for row in rows:
+            w.writerow([to_jsonable(v) if not isinstance(v, str) else v for v in row])
+    return path
+
+
+def new_figure(nrows: int = 1, ncols: int = 1, **kwargs: Any) -> tuple[Any, Any]:
+    """A matplotlib figure on the Agg backend (``pip install "nmpc_gym[viz]"``)."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg", force=True)
+        import matplotlib.pyplot as plt
+    except ImportError as exc:  # pragma: no cover - optional dependency
+        raise ImportError(
+            'the experiment plots need matplotlib: pip install "nmpc_gym[viz]"'
+        ) from exc
+    kwargs.setdefault("figsize", (4.0 * ncols, 2.8 * nrows))
+    kwargs.setdefault("constrained_layout", True)
+    return plt.subplots(nrows, ncols, **kwargs)
+
+
+def save_figure(fig: Any, path: str | Path) -> Path:
+    """Save a figure as PNG and close it."""
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def progress(
+    iterable: Iterable[Any], desc: str, total: int | None = None, disable: bool = False
+) -> Any:
+    """A tqdm progress bar (stderr) over ``iterable``."""
+    from tqdm.auto import tqdm
+
+    return tqdm(iterable, desc=desc, total=total, disable=disable, leave=False, dynamic_ncols=True)
+
+
+def environment_info() -> dict[str, Any]:
+    """Where and when a result was produced (for the JSON files)."""
+    import casadi
+
+    try:
+        import daqp  # noqa: F401
+
+        has_daqp = True
+    except ImportError:
+        has_daqp = False
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    try:
+        load = list(__import__("os").getloadavg())
+    except (AttributeError, OSError):
+        load = None
+    return {
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "daqp": has_daqp,
+        "cpu": cpu,
+        "load_average": load,
+    }
