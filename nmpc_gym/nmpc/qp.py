@@ -59,23 +59,61 @@ class DAQPDense:
 
     name = "daqp"
 
-    def __init__(self, iter_limit: int = 1000, primal_tol: float = 1e-9, dual_tol: float = 1e-12) -> None:
+    def __init__(
+        self,
+        iter_limit: int = 1000,
+        primal_tol: float = 1e-9,
+        dual_tol: float = 1e-12,
+        warm_start: bool = True,
+    ) -> None:
         import daqp
 
         self._daqp = daqp
         self._opts = {"iter_limit": iter_limit, "primal_tol": primal_tol, "dual_tol": dual_tol}
+        self.warm_start = bool(warm_start)
         self._sense: np.ndarray | None = None
+        self._zeros: np.ndarray | None = None
 
     def solve(self, H, f, A, lo, hi) -> QPOutput:  # noqa: ANN001 - arrays
-        """``lo <= (v, A v) <= hi``: the first ``n`` entries are simple bounds."""
-        if self._sense is None or self._sense.shape[0] != hi.shape[0]:
-            self._sense = np.zeros(hi.shape[0], dtype=np.int32)
+        """``lo <= (v, A v) <= hi``: the first ``n`` entries are simple bounds.
+
+        Warm start: the active set of the previous solve (read off its multipliers:
+        ``sense = 1`` upper, ``3`` lower bound active) seeds the next one. In RTI the
+        active set changes little between sampling instants, so this cuts DAQP's
+        iterations several-fold, most of all with many slack variables whose
+        ``s >= 0`` bounds are active (L1 penalties). DAQP repairs a wrong guess; if
+        the warm-started solve fails it is retried cold.
+        """
+        m = hi.shape[0]
+        if self._sense is None or self._sense.shape[0] != m:
+            self._sense = np.zeros(m, dtype=np.int32)
+            self._zeros = np.zeros(m, dtype=np.int32)
+        out = self._solve(H, f, A, lo, hi, self._sense if self.warm_start else self._zeros)
+        if out[0] != "success" and self.warm_start and np.any(self._sense):
+            cold = self._solve(H, f, A, lo, hi, self._zeros.copy())
+            out = (cold[0], cold[1], cold[2] + out[2], cold[3])
+        status, x, iters, lam = out
+        if self.warm_start:
+            self._sense[:] = 0
+            if status == "success" and lam is not None:
+                self._sense[lam > 0] = 1
+                self._sense[lam < 0] = 3
+        return QPOutput(status, x, iters)
+
+    def reset(self) -> None:
+        """Forget the warm-start active set."""
+        if self._sense is not None:
+            self._sense[:] = 0
+
+    def _solve(self, H, f, A, lo, hi, sense):  # noqa: ANN001, ANN202
         try:
-            x, _, flag, info = self._daqp.solve(H, f, A, hi, lo, self._sense, **self._opts)
+            x, _, flag, info = self._daqp.solve(H, f, A, hi, lo, sense.copy(), **self._opts)
         except Exception:  # never let a solver exception escape into a control loop
-            return QPOutput("failed", None, 0)
+            return ("failed", None, 0, None)
         status = _DAQP_STATUS.get(int(flag), "failed")
-        return QPOutput(status, np.asarray(x) if status == "success" else None, int(info["iterations"]))
+        if status != "success":
+            return (status, None, int(info["iterations"]), None)
+        return (status, np.asarray(x), int(info["iterations"]), np.asarray(info["lam"]))
 
 
 def _osqp_status(res) -> str:  # noqa: ANN001

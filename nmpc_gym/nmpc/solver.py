@@ -46,8 +46,10 @@ SX_CONDENSING_LIMIT = {True: 30_000, False: 20_000}
 
 #: Quadratic regularisation added to every slack variable, so pure-L1 slacks keep the
 #: condensed Hessian positive definite (DAQP needs it). Far below any useful ``Z``; an
-#: L1 slack stays exactly zero whenever its constraint can be met.
-SLACK_REG = 1e-8
+#: L1 slack stays exactly zero whenever its constraint can be met. 1e-6 rather than
+#: smaller: at 1e-8 DAQP's factorisations are ill-conditioned and its solves 3x slower
+#: (Pendubot, L1 slacks, N = 10: 273 -> 83 us median QP time, identical closed loop).
+SLACK_REG = 1e-6
 
 #: Bound / row violation accepted from the unconstrained Riccati solution before the
 #: QP solver is called instead (far below DAQP's default ``primal_tol = 1e-9``).
@@ -349,6 +351,9 @@ class RTISolver:
         self._U[:] = u[:, None]
         self._prepared = False
         self._initialized = x0 is not None
+        backend_reset = getattr(self._backend, "reset", None)
+        if backend_reset is not None:
+            backend_reset()
 
     def init_trajectory(self, X: Any, U: Any) -> None:
         """Initial guess from a given trajectory (e.g. a policy rollout).
