@@ -72,7 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.set_defaults(func=_swingup, forward=True)
 
-    p = sub.add_parser("train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False)
+    p = sub.add_parser(
+        "train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False
+    )
     p.set_defaults(func=_train, forward=True)
 
     from nmpc_gym.experiments import CRAZYFLIE_EXPERIMENTS

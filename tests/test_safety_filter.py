@@ -170,7 +170,7 @@ def test_reset_reinitialises_and_is_reproducible():
     def run():
         f = make(**LONG)
         out = []
-        for ep in range(2):
+        for _ep in range(2):
             f.reset(seed=7)
             assert f.last_result is None
             for k in range(50):
@@ -186,7 +186,7 @@ def test_reset_reinitialises_and_is_reproducible():
 def test_gymnasium_vector_env():
     envs = gym.vector.SyncVectorEnv([lambda: make() for _ in range(2)])
     obs, _ = envs.reset(seed=0)
-    obs, rew, term, trunc, info = envs.step(np.array([[0.1], [-0.1]]))
+    obs, rew, _term, _trunc, _info = envs.step(np.array([[0.1], [-0.1]]))
     assert obs.shape == (2, 6)
     assert np.all(np.isfinite(rew))
     envs.close()

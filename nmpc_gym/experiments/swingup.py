@@ -72,7 +72,11 @@ class EpisodeResult:
 
 
 class _SwitchedReference:
-    """The state-feedback reference policy: DDPG far from up-up, LQR inside the switch."""
+    """The state-feedback reference policy: DDPG far from up-up, LQR inside the switch.
+
+    The switch is advanced once per real control step (by the experiment loop), never
+    inside a rollout, so a rollout uses the controller in charge at its start.
+    """
 
     def __init__(self, ddpg: Any, lqr: Any, switch: Any) -> None:
         self.ddpg, self.lqr, self.switch = ddpg, lqr, switch
@@ -81,6 +85,18 @@ class _SwitchedReference:
         if self.switch.active:
             return self.lqr(x)
         return self.ddpg.act_state(x)
+
+    def rollout(self, x0, n_steps, dt_policy, substeps=None, out=None):
+        """Closed-loop rollout on the model (the DDPG one runs compiled, see ReferencePolicy)."""
+        if not self.switch.active:
+            return self.ddpg.rollout(x0, n_steps, dt_policy, substeps, out=out)
+        X, U = out
+        sim = self.ddpg.simulator(dt_policy, substeps)
+        X[0] = x0
+        for k in range(n_steps):
+            U[k] = self.lqr(X[k])
+            X[k + 1] = sim(X[k], U[k])[0]
+        return X, U
 
 
 def run_episode(
@@ -204,7 +220,12 @@ def run_variant(
     progress: Any = None,
     overrides: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[EpisodeResult], dict[str, np.ndarray] | None]:
-    """Run ``name`` (a key of :data:`VARIANTS`) on ``seeds``; returns (summary, episodes, record)."""
+    """Run variant ``name`` (a key of :data:`VARIANTS`) on ``seeds``.
+
+    Returns:
+        ``(summary, episodes, record)``; ``record`` is the first episode's trajectory
+        if ``record_first``.
+    """
     import nmpc_gym  # noqa: F401  (registers the envs)
     from nmpc_gym.policies import as_policy, pendubot_lqr, pendubot_switch
     from nmpc_gym.wrappers import NMPCSafetyFilter
@@ -220,11 +241,15 @@ def run_variant(
     lqr = pendubot_lqr(dt=0.002)
     switch = pendubot_switch()
     if cfg is not None:
-        env = NMPCSafetyFilter(env, policy=_SwitchedReference(ddpg, lqr, switch), codegen=codegen, **cfg)
+        env = NMPCSafetyFilter(
+            env, policy=_SwitchedReference(ddpg, lqr, switch), codegen=codegen, **cfg
+        )
     episodes: list[EpisodeResult] = []
     record = None
     for i, seed in enumerate(seeds):
-        res, rec = run_episode(env, ddpg, lqr, switch, int(seed), t_max=t_max, record=record_first and i == 0)
+        res, rec = run_episode(
+            env, ddpg, lqr, switch, int(seed), t_max=t_max, record=record_first and i == 0
+        )
         if rec is not None:
             record = rec
         episodes.append(res)
@@ -238,7 +263,9 @@ def run_variant(
         "config": cfg,
         "episodes": len(episodes),
         "success_rate": len(ok) / max(len(episodes), 1),
-        "swingup_time_median": float(np.median([e.swingup_time for e in ok])) if ok else float("nan"),
+        "swingup_time_median": float(np.median([e.swingup_time for e in ok]))
+        if ok
+        else float("nan"),
         "max_violation_dq1": max(e.violation_dq1 for e in episodes),
         "max_violation_dq2": max(e.violation_dq2 for e in episodes),
         "mean_violation_dq1": float(np.mean([e.violation_dq1 for e in episodes])),
@@ -300,9 +327,14 @@ def format_table(summaries: Sequence[dict[str, Any]]) -> str:
     lines = [head, "-" * len(head)]
     for s in summaries:
         sv = s["solve_us"]
-        solve = "-" if not np.isfinite(sv["median"]) else f"{sv['median']:.0f}/{sv['p99']:.0f}/{sv['max']:.0f}"
+        solve = (
+            "-"
+            if not np.isfinite(sv["median"])
+            else f"{sv['median']:.0f}/{sv['p99']:.0f}/{sv['max']:.0f}"
+        )
         lines.append(
-            f"{s['variant']:<11}{100 * s['success_rate']:>8.0f}%{_fmt(s['swingup_time_median'], 2):>9}"
+            f"{s['variant']:<11}{100 * s['success_rate']:>8.0f}%"
+            f"{_fmt(s['swingup_time_median'], 2):>9}"
             f"{_fmt(s['max_violation_dq1']):>10}{_fmt(s['max_violation_dq2']):>10}"
             f"{_fmt(s['mean_violation_dq2']):>9}{s['max_input_violation']:>8.1g}{solve:>25}"
             f"{s['loop_us']['median']:>15.0f}{s['fallbacks']:>5d}"
@@ -318,8 +350,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS))
     p.add_argument("--policy", default="pendubot-ddpg", help="registry name or SB3 zip path")
     p.add_argument("--t-max", type=float, default=10.0, help="episode length limit [s]")
-    p.add_argument("--out", default="out/swingup", help="folder for plot.png, metrics.json, episodes.csv")
-    p.add_argument("--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C")
+    p.add_argument(
+        "--out", default="out/swingup", help="folder for plot.png, metrics.json, episodes.csv"
+    )
+    p.add_argument(
+        "--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C"
+    )
     p.add_argument("--plot-variant", default=None, help="variant whose first episode is plotted")
     args = p.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -329,14 +365,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = [args.seed + i for i in range(args.episodes)]
-    plot_variant = args.plot_variant or next((v for v in args.variants if v != "policy"), args.variants[0])
+    plot_variant = args.plot_variant or next(
+        (v for v in args.variants if v != "policy"), args.variants[0]
+    )
     summaries, rows, record = [], [], None
     with tqdm(total=len(seeds) * len(args.variants), desc="swing-up episodes", unit="ep") as bar:
         for name in args.variants:
             bar.set_postfix_str(name)
             s, eps, rec = run_variant(
-                name, seeds, policy=args.policy, t_max=args.t_max, codegen=not args.no_codegen,
-                record_first=(name == plot_variant), progress=bar,
+                name,
+                seeds,
+                policy=args.policy,
+                t_max=args.t_max,
+                codegen=not args.no_codegen,
+                record_first=(name == plot_variant),
+                progress=bar,
             )
             summaries.append(s)
             if rec is not None:
@@ -358,7 +401,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     (out / "table.txt").write_text(table + "\n")
     if record is not None:
         plot_record(record, out / "swingup.png", f"Pendubot swing-up: {VARIANTS[plot_variant][0]}")
-    print(f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}" + (f", {out / 'swingup.png'}" if record is not None else ""))
+    print(
+        f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}"
+        + (f", {out / 'swingup.png'}" if record is not None else "")
+    )
     return 0
 
 

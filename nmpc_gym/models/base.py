@@ -92,8 +92,7 @@ class Model:
             unknown = sorted(set(overrides) - names)
             if unknown:
                 raise ValueError(
-                    f"{type(self).__name__}: unknown parameter(s) {unknown}; "
-                    f"known: {sorted(names)}"
+                    f"{type(self).__name__}: unknown parameter(s) {unknown}; known: {sorted(names)}"
                 )
             params = dataclasses.replace(params, **overrides)
         self.params = params
@@ -150,9 +149,7 @@ class Model:
         """``(x, u) -> (A, B)`` with ``A = df/dx``, ``B = df/du`` (continuous time)."""
         A = ca.jacobian(self.f_expl_expr, self.x)
         B = ca.jacobian(self.f_expl_expr, self.u)
-        return ca.Function(
-            f"jac_{self.name}", [self.x, self.u], [A, B], ["x", "u"], ["A", "B"]
-        )
+        return ca.Function(f"jac_{self.name}", [self.x, self.u], [A, B], ["x", "u"], ["A", "B"])
 
     def discrete_jacobians(self, dt: float, steps: int = 1) -> ca.Function:
         """``(x, u) -> (x_next, A_d, B_d)``: ERK4 map and its exact sensitivities."""
@@ -192,7 +189,7 @@ def _check_vector(v: Any, n: int, what: str) -> np.ndarray:
         arr = np.asarray(v, dtype=float)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{what}: expected {n} numbers, got {v!r}") from exc
-    if arr.size != n or arr.ndim > 1 and arr.squeeze().ndim > 1:
+    if arr.size != n or (arr.ndim > 1 and arr.squeeze().ndim > 1):
         raise ValueError(f"{what}: expected shape ({n},), got shape {arr.shape}")
     arr = arr.reshape(n)
     if not np.all(np.isfinite(arr)):

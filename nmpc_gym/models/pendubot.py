@@ -99,7 +99,9 @@ class Pendubot(Model):
         """Entries ``(m11, m12, m22)`` of the mass matrix, eq. (3.3)."""
         p = self.params
         c2 = ca.cos(q2)
-        m11 = p.m1 * p.a1**2 + p.m2 * (p.l1**2 + p.a2**2 + 2 * p.l1 * p.a2 * c2) + p.J1 + p.J2 + p.Jm
+        m11 = (
+            p.m1 * p.a1**2 + p.m2 * (p.l1**2 + p.a2**2 + 2 * p.l1 * p.a2 * c2) + p.J1 + p.J2 + p.Jm
+        )
         m12 = p.m2 * (p.a2**2 + p.l1 * p.a2 * c2) + p.J2
         m22 = p.m2 * p.a2**2 + p.J2
         return m11, m12, m22

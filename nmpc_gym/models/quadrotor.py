@@ -146,7 +146,7 @@ class CrazyflieParams:
     """
 
     m: float = 0.033
-    l: float = 0.0325  # noqa: E741 - thesis symbol
+    l: float = 0.0325
     Jxx: float = 1.395e-5
     Jyy: float = 1.395e-5
     Jzz: float = 2.173e-5
@@ -217,7 +217,9 @@ class Crazyflie(Model):
         p = self.params
         return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
 
-    def hover(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    def hover(
+        self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Hover equilibrium ``(x_eq, u_eq)`` at ``position`` with identity attitude."""
         x = np.zeros(13)
         x[0:3] = position
@@ -259,7 +261,7 @@ class MikroKopterParams:
     """
 
     m: float = 1.04
-    l: float = 0.23  # noqa: E741 - thesis symbol
+    l: float = 0.23
     Jxx: float = 0.01
     Jyy: float = 0.01
     Jzz: float = 0.07
@@ -273,7 +275,8 @@ class MikroKopterParams:
 
     def __post_init__(self) -> None:
         _check_positive(
-            self, ("m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g", "tau_max", "omega_max")
+            self,
+            ("m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g", "tau_max", "omega_max"),
         )
 
 
@@ -345,7 +348,9 @@ class MikroKopter(Model):
         p = self.params
         return float(p.J_m / (2 * p.C_D * self.hover_speed + p.D))
 
-    def hover(self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    def hover(
+        self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Hover equilibrium ``(x_eq, u_eq)``: level attitude, rotors at hover speed."""
         x = np.zeros(16)
         x[0:3] = position

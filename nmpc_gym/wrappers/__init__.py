@@ -11,8 +11,8 @@ from nmpc_gym.wrappers.safety_filter import (
 )
 
 __all__ = [
-    "CommunicationDelay",
     "PENDUBOT_FILTERED_DEFAULTS",
+    "CommunicationDelay",
     "NMPCSafetyFilter",
     "default_ocp",
     "make_filtered_pendubot",

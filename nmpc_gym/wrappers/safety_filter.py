@@ -95,7 +95,8 @@ class NMPCSafetyFilter(gym.Wrapper):
     Example:
         >>> import gymnasium as gym
         >>> import nmpc_gym
-        >>> env = NMPCSafetyFilter(gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1), codegen=False)
+        >>> raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+        >>> env = NMPCSafetyFilter(raw, codegen=False)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.4 N m actuator
         >>> float(info["safety_filter"]["applied"][0]) <= 0.4
@@ -125,7 +126,9 @@ class NMPCSafetyFilter(gym.Wrapper):
                 "NMPCSafetyFilter needs an env whose unwrapped env has a `model` "
                 f"(nmpc_gym.models.Model) and `dt`; got {type(base).__name__}"
             )
-        if not isinstance(env.action_space, gym.spaces.Box) or env.action_space.shape != (model.nu,):
+        if not isinstance(env.action_space, gym.spaces.Box) or env.action_space.shape != (
+            model.nu,
+        ):
             raise TypeError(
                 f"NMPCSafetyFilter needs a Box action space of shape ({model.nu},), "
                 f"got {env.action_space}"
@@ -258,7 +261,8 @@ class NMPCSafetyFilter(gym.Wrapper):
             ) from exc
         if a.size != self.model.nu or a.ndim > 2:
             raise ValueError(
-                f"NMPCSafetyFilter.step: expected action of shape ({self.model.nu},), got shape {a.shape}"
+                f"NMPCSafetyFilter.step: expected action of shape ({self.model.nu},), "
+                f"got shape {a.shape}"
             )
         a = a.reshape(self.model.nu)
         if not np.all(np.isfinite(a)):
@@ -290,7 +294,9 @@ class NMPCSafetyFilter(gym.Wrapper):
         """Reference = the policy rolled out on the model (ERK4) from ``x``."""
         pol = self.policy
         if self._uniform and hasattr(pol, "rollout"):
-            pol.rollout(x, self.ocp.N, float(self.ocp.dt[0]), self.ocp.steps, out=(self._X, self._U))
+            pol.rollout(
+                x, self.ocp.N, float(self.ocp.dt[0]), self.ocp.steps, out=(self._X, self._U)
+            )
             return
         X, U = self._X, self._U
         X[0] = x
