@@ -217,3 +217,24 @@ def test_compiled_and_vm_filters_agree():
         np.testing.assert_allclose(
             ia["safety_filter"]["applied"], ib["safety_filter"]["applied"], atol=1e-9
         )
+
+
+def _filtered_env():
+    return make()
+
+
+def test_gymnasium_async_vector_env():
+    envs = gym.vector.AsyncVectorEnv([_filtered_env, _filtered_env])
+    obs, _ = envs.reset(seed=0)
+    obs, rew, _, _, _ = envs.step(np.array([[1.0], [-1.0]]))  # beyond the actuator
+    assert obs.shape == (2, 6)
+    assert np.all(np.isfinite(rew))
+    envs.close()
+
+
+def test_close_releases_the_solver():
+    f = make()
+    f.reset(seed=0)
+    f.step([0.0])
+    f.close()
+    assert f.solver is None

@@ -356,7 +356,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C"
     )
-    p.add_argument("--plot-variant", default=None, help="variant whose first episode is plotted")
+    p.add_argument(
+        "--plot-variant",
+        default="thesis-l1",
+        help="variant plotted as swingup.png (default: the best measured, thesis-l1)",
+    )
     args = p.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
 
@@ -365,10 +369,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     seeds = [args.seed + i for i in range(args.episodes)]
-    plot_variant = args.plot_variant or next(
-        (v for v in args.variants if v != "policy"), args.variants[0]
-    )
-    summaries, rows, record = [], [], None
+    plot_variant = args.plot_variant if args.plot_variant in args.variants else args.variants[-1]
+    summaries, rows, records = [], [], {}
     with tqdm(total=len(seeds) * len(args.variants), desc="swing-up episodes", unit="ep") as bar:
         for name in args.variants:
             bar.set_postfix_str(name)
@@ -378,12 +380,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 policy=args.policy,
                 t_max=args.t_max,
                 codegen=not args.no_codegen,
-                record_first=(name == plot_variant),
+                record_first=True,
                 progress=bar,
             )
             summaries.append(s)
             if rec is not None:
-                record = rec
+                records[name] = rec
             for e in eps:
                 d = asdict(e)
                 d.pop("solve_us")
@@ -399,12 +401,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         w.writeheader()
         w.writerows(rows)
     (out / "table.txt").write_text(table + "\n")
-    if record is not None:
-        plot_record(record, out / "swingup.png", f"Pendubot swing-up: {VARIANTS[plot_variant][0]}")
-    print(
-        f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}"
-        + (f", {out / 'swingup.png'}" if record is not None else "")
-    )
+    pngs = []
+    for name, rec in records.items():
+        path = out / f"swingup_{name}.png"
+        plot_record(rec, path, f"Pendubot swing-up, seed {seeds[0]}: {VARIANTS[name][0]}")
+        pngs.append(path)
+    if plot_variant in records:
+        plot_record(records[plot_variant], out / "swingup.png",
+                    f"Pendubot swing-up, seed {seeds[0]}: {VARIANTS[plot_variant][0]}")  # fmt: skip
+        pngs.insert(0, out / "swingup.png")
+    print(f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}, " + ", ".join(map(str, pngs)))
     return 0
 
 
