@@ -160,6 +160,36 @@ def test_nmpc_with_predictor_is_stable_at_rtt_60ms():
     assert m["stable"] and m["bound_violation_steps"] == 0
 
 
+def test_clamped_reference_holds_the_steep_step_at_short_horizon():
+    """Plain RTI at N = 10 flips on the 1.4 m step; the 0.3 m clamp flies it, no overshoot."""
+    from nmpc_gym.experiments.crazyflie import NMPC_CLAMP, simulate, step_metrics
+
+    tgt = (1.0, -1.0, 1.0)
+    plain = simulate(PositionNMPC(tgt, N=10, codegen=False), tgt, 1.0)
+    assert plain.crashed  # the documented RTI limitation (see PositionNMPC.max_position_error)
+    nmpc = PositionNMPC(tgt, N=10, codegen=False, max_position_error=NMPC_CLAMP)
+    run = simulate(nmpc, tgt, 3.0)
+    m = step_metrics(run, (0, 0, 0.4), tgt)
+    assert not run.crashed and m["stable"] and m["bound_violation_steps"] == 0
+    assert m["max_overshoot_pct"] < 5.0
+    assert np.linalg.norm(run.p[-1] - tgt) < 0.02
+
+
+def test_clamped_reference_window():
+    nmpc = PositionNMPC((1.0, -1.0, 1.0), N=5, codegen=False, max_position_error=0.3)
+    x, _ = nmpc.model.hover((0.0, 0.0, 0.4))
+    yref, _ = nmpc.reference_window(0.0, x)
+    e = yref[:, 0:3] - x[0:3]
+    np.testing.assert_allclose(np.linalg.norm(e, axis=1), 0.3)
+    d = np.array([1.0, -1.0, 0.6])
+    np.testing.assert_allclose(e[0] / 0.3, d / np.linalg.norm(d))
+    np.testing.assert_allclose(yref[:, 3:], nmpc.reference_window(0.0)[0][:, 3:])  # rest untouched
+    near, _ = nmpc.model.hover((0.9, -0.95, 0.9))
+    np.testing.assert_allclose(nmpc.reference_window(0.0, near)[0][:, 0:3], [[1.0, -1.0, 1.0]] * 5)
+    with pytest.raises(ValueError, match="max_position_error"):
+        PositionNMPC(N=5, codegen=False, max_position_error=0.0)
+
+
 # ------------------------------------------------------------------ experiments
 @pytest.mark.parametrize("name", CRAZYFLIE_EXPERIMENTS)
 def test_quick_experiment_writes_its_files(name, tmp_path, capsys):

@@ -437,3 +437,62 @@ def test_c_condensing_nan_linearization_is_caught():
     res = s.step(np.array([0.0, 0.0, 0.0, 0.0]))
     assert res.fallback and res.status == "nan_linearization"
     assert np.all(np.isfinite(res.u0)) and abs(res.u0[0]) <= 0.4
+
+
+@pytest.mark.parametrize("qp_solver", ["osqp_condensed", "osqp_sparse"])
+def test_osqp_is_silent_and_polishes_when_useful(qp_solver, capfd):
+    """OSQP 1.x prints "Polishing not needed ..." on stdout for inactive QPs; not here."""
+    ocp = crazyflie_ocp(N=10)
+    x0, _ = ocp.model.hover((0.05, 0.0, 0.0))  # tiny offset: no bound active
+    s = RTISolver(ocp, qp_solver=qp_solver, codegen=False)
+    ref = RTISolver(ocp, qp_solver="daqp_condensed", codegen=False)
+    for _ in range(3):
+        r, q = s.step(x0), ref.step(x0)
+        np.testing.assert_allclose(r.u, q.u, atol=1e-5)
+    x1, _ = ocp.model.hover((0.5, -0.5, 0.3))  # larger offset: input bounds active in the QP
+    s.reset(x1)
+    ref.reset(x1)
+    r, q = s.step(x1), ref.step(x1)
+    assert np.isclose(q.u, 0.0, atol=1e-9).any() or np.isclose(q.u, 22.0, atol=1e-9).any()
+    # condensed: polished to active-set accuracy; sparse: OSQP's polish of the larger KKT
+    # system fails here (status_polish -1, as with always-on polishing) -> ADMM accuracy
+    np.testing.assert_allclose(r.u, q.u, atol=1e-6 if qp_solver == "osqp_condensed" else 5e-5)
+    assert "Polishing" not in capfd.readouterr().out
+
+
+def test_ipopt_soft_terminal_and_path_constraints_are_consistent():
+    """The mapped NLP keeps the slack bookkeeping of soft state, path and terminal rows."""
+    import casadi as ca
+
+    ocp = pendubot_ocp(
+        N=15,
+        con_h_expr=lambda x, u, p: ca.vertcat(x[0] + x[1]),
+        lh=[-0.05], uh=[0.05],
+        con_h_expr_e=lambda x, p: ca.vertcat(x[0]),
+        lh_e=[-0.01], uh_e=[0.01],
+        idxsh=[0], idxsh_e=[0],
+        Zl=[40.0, 40.0, 10.0], Zu=[40.0, 40.0, 10.0], zl=[0.0, 0.0, 1.0], zu=[0.0, 0.0, 1.0],
+        Zl_e=[40.0, 40.0, 5.0], Zu_e=[40.0, 40.0, 5.0], zl_e=[0.0, 0.0, 0.0], zu_e=[0.0, 0.0, 0.0],
+    )
+    x0 = np.array([0.3, -0.1, 8.0, 0.0])
+    ref = solve_ocp_ipopt(ocp, x0)
+    assert ref.success and ref.build_time >= 0.0
+    F = ocp.discrete_dynamics()
+    for k in range(ocp.N):
+        xn = np.asarray(F(ref.x[k], ref.u[k], [], ocp.dt[k])).ravel()
+        np.testing.assert_allclose(xn, ref.x[k + 1], atol=1e-9)
+    assert np.all(ref.u >= -0.4 - 1e-6) and np.all(ref.u <= 0.4 + 1e-6)  # IPOPT bound relaxation
+    rows = [(k, j) for k, j, w in ocp.constraint_rows() if w is not None]
+    assert len(rows) == ref.sl.size == ref.su.size
+    for (k, j), sl, su in zip(rows, ref.sl, ref.su, strict=True):
+        nbx = ocp.nbx
+        if j < nbx:
+            v, lo, hi = ref.x[k, ocp.idxbx[j]], ocp.lbx[j], ocp.ubx[j]
+        elif k < ocp.N:
+            v, lo, hi = ref.x[k, 0] + ref.x[k, 1], ocp.lh[j - nbx], ocp.uh[j - nbx]
+        else:
+            v, lo, hi = ref.x[k, 0], ocp.lh_e[j - nbx], ocp.uh_e[j - nbx]
+        # the optimal slack is exactly the violation of its bound
+        np.testing.assert_allclose(sl, max(lo - v, 0.0), atol=1e-6)
+        np.testing.assert_allclose(su, max(v - hi, 0.0), atol=1e-6)
+    assert ref.sl.max() + ref.su.max() > 1e-3  # some soft row is active

@@ -77,6 +77,17 @@ class PositionNMPC:
         full_reference: use a trajectory's states/inputs as references (if it has them).
         warmup_iterations: SQP iterations of :meth:`~nmpc_gym.nmpc.RTISolver.solve`
             on the very first call (from a cold start; 0 = plain RTI from the start).
+        max_position_error: optional radius [m] of a clamped ("carrot") position
+            reference: every stage reference ``p_ref_i`` further than this from the
+            current position ``p`` is moved onto the sphere, ``p + d (p_ref_i - p) /
+            |p_ref_i - p|`` (direction kept; only positions, the rest of the reference
+            untouched). ``None`` (default) is the plain thesis formulation. One
+            Gauss-Newton RTI per sample linearises at the shifted previous plan; with
+            the 5.4.3 weights (attitude 1e-3, roll/pitch rates 1e-5) the QP at hover
+            trades almost unpenalised rotation (``|q_v|`` up to 2, i.e. > 180 deg) for
+            position, so a 1.4 m step flips the RTI for N <= 40 although the NLP itself
+            (IPOPT, line-search SQP) flies it. ``0.3`` keeps every N = 10..50 in the
+            RTI's region of attraction (see ``nmpc-gym crazyflie horizons``).
         **ocp_options: overrides for :func:`~nmpc_gym.nmpc.crazyflie_ocp` (``W``, ...).
 
     Attributes:
@@ -103,8 +114,16 @@ class PositionNMPC:
         condensing: str = "auto",
         full_reference: bool = True,
         warmup_iterations: int = 0,
+        max_position_error: float | None = None,
         **ocp_options: Any,
     ) -> None:
+        if max_position_error is not None and not (
+            np.isfinite(max_position_error) and max_position_error > 0
+        ):
+            raise ValueError(
+                f"PositionNMPC: max_position_error must be > 0 or None, got {max_position_error!r}"
+            )
+        self.max_position_error = None if max_position_error is None else float(max_position_error)
         self.model = Crazyflie() if model is None else model
         self.N, self.dt = int(N), float(dt)
         self.ocp: OCP = crazyflie_ocp(N=self.N, dt=self.dt, model=self.model, **ocp_options)
@@ -134,23 +153,35 @@ class PositionNMPC:
             and self._traj.u is not None
         )
 
-    def reference_window(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Stage references ``yref (N, 17)``, ``yref_e (13,)`` of the horizon starting at ``t``."""
+    def reference_window(self, t: float, x: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Stage references ``yref (N, 17)``, ``yref_e (13,)`` of the horizon starting at ``t``.
+
+        ``x``: the current state; with ``max_position_error`` the positions are
+        clamped around ``x[0:3]`` (ignored without a clamp or without ``x``).
+        """
         ts = float(t) + self._steps
         N = self.N
         if self._full:
             assert self._traj is not None
-            X = self._traj.state(ts)
+            X = np.array(self._traj.state(ts), dtype=float)
             U = self._traj.input(ts[:N])
             assert X is not None and U is not None
-            return np.hstack([X[:N], U]), X[N]
-        if self._traj is not None:
-            P = self._traj.position(ts)
         else:
-            P = np.array([self._ref(float(s)) for s in ts], dtype=float)
-        X = np.tile(self.x_hover, (N + 1, 1))
-        X[:, 0:3] = P
-        return np.hstack([X[:N], np.tile(self.u_hover, (N, 1))]), X[N]
+            if self._traj is not None:
+                P = self._traj.position(ts)
+            else:
+                P = np.array([self._ref(float(s)) for s in ts], dtype=float)
+            X = np.tile(self.x_hover, (N + 1, 1))
+            X[:, 0:3] = P
+            U = np.tile(self.u_hover, (N, 1))
+        if self.max_position_error is not None and x is not None:
+            p = np.asarray(x, dtype=float).reshape(-1)[0:3]
+            if np.all(np.isfinite(p)):
+                e = X[:, 0:3] - p
+                n = np.linalg.norm(e, axis=1)
+                scale = np.minimum(1.0, self.max_position_error / np.maximum(n, 1e-300))
+                X[:, 0:3] = p + e * scale[:, None]
+        return np.hstack([X[:N], U]), X[N]
 
     def reset(self, x0: Any = None) -> None:
         """Cold-start the solver: the iterate becomes ``x0`` held, hover inputs."""
@@ -163,7 +194,7 @@ class PositionNMPC:
     def __call__(self, x: Any, t: float = 0.0) -> np.ndarray:
         """One RTI from state ``x`` with the reference window starting at time ``t``."""
         x = np.asarray(x, dtype=float).reshape(-1)
-        yref, yref_e = self.reference_window(t)
+        yref, yref_e = self.reference_window(t, x)
         self.solver.set_reference(yref, yref_e)
         if self._cold:
             if np.all(np.isfinite(x)):

@@ -67,6 +67,11 @@ QUICK_TARGET = (0.3, -0.3, 0.7)
 ENV_SUBSTEPS = 3
 #: Position-error clamp [m] of the ``lqr-clamped`` variant in ``lqr-vs-nmpc``.
 LQR_CLAMP = 0.05
+#: Clamp radius [m] of the NMPC's position reference (``PositionNMPC.max_position_error``)
+#: in the ``clamped`` runs: the plain RTI flips on the 1.4 m step for N <= 40 (its
+#: Gauss-Newton QP at hover barely penalises rotation); 0.3 m keeps N = 10..50 in the
+#: RTI's region of attraction and removes the overshoot. The plain runs are kept.
+NMPC_CLAMP = 0.3
 
 
 # ============================================================================ simulation
@@ -414,9 +419,15 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
     hx = helix(duration=2.0 if ctx.quick else 15.0)
     t_hel = hx.duration
     results, step_runs, rows_tab = [], [], []
+    plain_runs = []
     for N in ctx.bar(Ns, "horizons"):
-        r_s = simulate(ctx.nmpc(target, N), target, t_step, label=f"N={N}")
+        r_p = simulate(ctx.nmpc(target, N), target, t_step, label=f"N={N} plain")
+        m_p = step_metrics(r_p, START, target)
+        r_s = simulate(
+            ctx.nmpc(target, N, max_position_error=NMPC_CLAMP), target, t_step, label=f"N={N}"
+        )
         m_s = step_metrics(r_s, START, target)
+        plain_runs.append(r_p)
         r_h = simulate(ctx.nmpc(hx, N), hx, t_hel, label=f"N={N}")
         m_h = tracking_metrics(r_h)
         m_h1 = tracking_metrics(r_h, skip=1.0)
@@ -425,6 +436,7 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
             {
                 "N": N,
                 "step": m_s,
+                "step_plain": m_p,
                 "helix": m_h,
                 "helix_after_1s": m_h1,
                 "solve_step": timing_stats(r_s.solve_us),
@@ -445,11 +457,25 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
                 m_h["rmse_z"],
                 m_h["crashed"],
                 m_h1["rmse"],
+                m_p["rmse_x"],
+                m_p["rmse_y"],
+                m_p["rmse_z"],
+                m_p["crashed"],
+                m_p["crash"] if "crash" in m_p else r_p.crash,
+                float(r_p.t[-1]) if r_p.t.size else 0.0,
+                m_p["max_overshoot_pct"],
+                m_p["settling_s_max"],
             ]
         )
     fig, axes = new_figure(2, 2, figsize=(9, 5.6))
     _plot_xyz([axes[0, 0], axes[0, 1], axes[1, 0]], step_runs)
-    axes[0, 0].set_title(f"step {START} -> {target}")
+    for j, ax in enumerate((axes[0, 0], axes[0, 1], axes[1, 0])):
+        for r in plain_runs:
+            ax.plot(r.t, r.p[:, j], ":", lw=0.8, color="0.5")
+    axes[0, 0].set_title(
+        f"step {START} -> {target}, reference clamped to {NMPC_CLAMP} m (dotted: plain)",
+        fontsize=8,
+    )
     axes[0, 0].legend(fontsize=7)
     ax = axes[1, 1]
     for _j, name in enumerate("xyz"):
@@ -460,12 +486,20 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     lines = [
+        f"step, reference clamped to {NMPC_CLAMP} m (PositionNMPC.max_position_error):",
         "N   step RMSE (x, y, z) [m]    crash  overshoot%  settle[s] | helix RMSE (x, y, z) [m] crash | helix RMSE after 1 s"  # noqa: E501
     ]
     for r in rows_tab:
         lines.append(
             f"{r[0]:<3} {_fmt(tuple(r[1:4]))}  {_fmt(r[4])}  {_fmt(r[5])}  {_fmt(r[6])} | "
             f"{_fmt(tuple(r[7:10]))} {_fmt(r[10])} | {_fmt(r[11])}"
+        )
+    lines.append("plain step (thesis formulation, no clamp):")
+    lines.append("N   step RMSE (x, y, z) [m]    crash (reason, at t [s])  overshoot%  settle[s]")
+    for r in rows_tab:
+        lines.append(
+            f"{r[0]:<3} {_fmt(tuple(r[12:15]))}  {_fmt(r[15])} ({r[16] or '-'}, {_fmt(r[17])})  "
+            f"{_fmt(r[18])}  {_fmt(r[19])}"
         )
     best = min(results, key=lambda r: (r["step"]["crashed"], r["helix"]["rmse"]))
     return _finish(
@@ -474,6 +508,7 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
         {
             "target": target,
             "start": START,
+            "nmpc_clamp_m": NMPC_CLAMP,
             "helix": hx.meta,
             "results": results,
             "best_N_by_helix_rmse": best["N"],
@@ -492,6 +527,14 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
             "helix_rmse_z",
             "helix_crashed",
             "helix_rmse_after_1s",
+            "plain_step_rmse_x",
+            "plain_step_rmse_y",
+            "plain_step_rmse_z",
+            "plain_step_crashed",
+            "plain_step_crash",
+            "plain_step_t_end",
+            "plain_step_max_overshoot_pct",
+            "plain_step_settling_s",
         ],
         rows_tab,
         lines,
@@ -629,9 +672,11 @@ def exp_lqr_vs_nmpc(ctx: _Ctx) -> dict[str, Any]:
     results, rows, runs = [], [], {}
     for s in ctx.bar(scales, "lqr-vs-nmpc"):
         target = tuple(np.array(START) + s * direction * (0.3 if ctx.quick and s == 1.0 else 1.0))
-        for name in ("nmpc", "lqr", "lqr-clamped"):
+        for name in ("nmpc", "nmpc-clamped", "lqr", "lqr-clamped"):
             if name == "nmpc":
                 c: Any = ctx.nmpc(target, N)
+            elif name == "nmpc-clamped":
+                c = ctx.nmpc(target, N, max_position_error=NMPC_CLAMP)
             else:
                 c = PositionLQR(
                     target, max_position_error=LQR_CLAMP if name == "lqr-clamped" else None
@@ -672,7 +717,7 @@ def exp_lqr_vs_nmpc(ctx: _Ctx) -> dict[str, Any]:
         ax.grid(alpha=0.3)
     axes[0, 0].set_title(f"steps x{s_cmp} (largest plain LQR survives), x{scales[-1]}", fontsize=8)
     axes[0, 0].legend(fontsize=7)
-    for name, mk in (("nmpc", "o-"), ("lqr", "s--"), ("lqr-clamped", "^:")):
+    for name, mk in (("nmpc", "o-"), ("nmpc-clamped", "d-"), ("lqr", "s--"), ("lqr-clamped", "^:")):
         rs = [r for r in results if r["controller"] == name]
         axes[1, 0].plot(
             [r["scale"] for r in rs],
@@ -692,40 +737,49 @@ def exp_lqr_vs_nmpc(ctx: _Ctx) -> dict[str, Any]:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     lines = [
-        f"lqr-clamped: position error clamped to +-{LQR_CLAMP} m per axis",
+        f"lqr-clamped: position error clamped to +-{LQR_CLAMP} m per axis; "
+        f"nmpc-clamped: position reference clamped to {NMPC_CLAMP} m (radius)",
         "ctrl  scale  target             RMSE[m]  overshoot%  settle[s]  crashed  viol.steps  max viol[krpm]",  # noqa: E501
     ]
     for r in rows:
         lines.append(
-            f"{r[0]:<11} {r[1]:<5}  {_fmt(tuple(r[2:5]))}  {_fmt(r[5])}  {_fmt(r[6])}  "
+            f"{r[0]:<12} {r[1]:<5}  {_fmt(tuple(r[2:5]))}  {_fmt(r[5])}  {_fmt(r[6])}  "
             f"{_fmt(r[7])}  {_fmt(r[8])}  {r[9]}  {_fmt(r[10])}"
         )
     wins = []
     for s in scales:
-        n = next(r for r in results if r["controller"] == "nmpc" and r["scale"] == s)
-        for lq in ("lqr", "lqr-clamped"):
-            q = next(r for r in results if r["controller"] == lq and r["scale"] == s)
-            wins.append(
-                {
-                    "scale": s,
-                    "versus": lq,
-                    "nmpc_better_rmse": bool(
-                        (not n["crashed"]) and (q["crashed"] or n["rmse"] < q["rmse"])
-                    ),
-                    "nmpc_better_overshoot": bool(
-                        (not n["crashed"])
-                        and (
-                            q["crashed"]
-                            or (n["max_overshoot_pct"] or 0) <= (q["max_overshoot_pct"] or 0)
-                        )
-                    ),
-                }
-            )
+        for nm in ("nmpc", "nmpc-clamped"):
+            n = next(r for r in results if r["controller"] == nm and r["scale"] == s)
+            for lq in ("lqr", "lqr-clamped"):
+                q = next(r for r in results if r["controller"] == lq and r["scale"] == s)
+                wins.append(
+                    {
+                        "scale": s,
+                        "nmpc": nm,
+                        "versus": lq,
+                        "nmpc_better_rmse": bool(
+                            (not n["crashed"]) and (q["crashed"] or n["rmse"] < q["rmse"])
+                        ),
+                        "nmpc_better_overshoot": bool(
+                            (not n["crashed"])
+                            and (
+                                q["crashed"]
+                                or (n["max_overshoot_pct"] or 0) <= (q["max_overshoot_pct"] or 0)
+                            )
+                        ),
+                    }
+                )
     lines.append(
-        "NMPC better (scale, versus, RMSE, overshoot): "
+        "NMPC better (scale, nmpc, versus, RMSE, overshoot): "
         + str(
             [
-                (w["scale"], w["versus"], w["nmpc_better_rmse"], w["nmpc_better_overshoot"])
+                (
+                    w["scale"],
+                    w["nmpc"],
+                    w["versus"],
+                    w["nmpc_better_rmse"],
+                    w["nmpc_better_overshoot"],
+                )
                 for w in wins
             ]
         )
@@ -738,6 +792,7 @@ def exp_lqr_vs_nmpc(ctx: _Ctx) -> dict[str, Any]:
             "start": START,
             "direction": direction,
             "lqr_clamp_m": LQR_CLAMP,
+            "nmpc_clamp_m": NMPC_CLAMP,
             "results": results,
             "comparison": wins,
             "largest_step_both_survive": s_cmp,
@@ -783,10 +838,12 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
     results: list[dict[str, Any]] = []
     runs: dict[tuple[str, bool, float], Run] = {}
 
-    def one(step: str, rtt: float, comp: bool, **kw: Any) -> dict[str, Any]:
+    def one(
+        step: str, rtt: float, comp: bool, clamp: float | None = None, **kw: Any
+    ) -> dict[str, Any]:
         target = steps[step]
         run = simulate(
-            ctx.nmpc(target, N),
+            ctx.nmpc(target, N, max_position_error=clamp),
             target,
             dur,
             rtt_periods=rtt,
@@ -794,7 +851,7 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             label=f"RTT={rtt * DT * 1e3:.0f} ms {'comp' if comp else 'no comp'}",
             **kw,
         )
-        if not kw:
+        if not kw and clamp is None:
             runs[(step, comp, rtt)] = run
         m = step_metrics(run, START, target)
         rec = {
@@ -804,6 +861,7 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             "rtt_ms": rtt * DT * 1e3,
             "compensated": comp,
             **kw,
+            **({"clamp": clamp} if clamp is not None else {}),
             **m,
             "solve": timing_stats(run.solve_us),
         }
@@ -842,6 +900,12 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
         one("large", 4, True, jitter=0.01)  # same, nominal 60 ms compensated
         one("large", 4, True, plant_mass_factor=1.1)  # model-plant mismatch
         one("moderate", 4, True, plant_mass_factor=1.1)
+    # the goal step with the clamped reference (overshoot-free), with and without predictor
+    one(first := next(iter(steps)), max(rtts), True, clamp=NMPC_CLAMP)
+    one(first, max(rtts), False, clamp=NMPC_CLAMP)
+    if not ctx.quick:
+        one(first, 0, False, clamp=NMPC_CLAMP)
+        one(first, max(rtts), True, clamp=NMPC_CLAMP, plant_mass_factor=1.1)
     fig, axes = new_figure(2, 2, figsize=(9, 5.6), sharex=True)
     show = "moderate"
     for col, comp in enumerate((False, True)):
@@ -875,6 +939,8 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             tag += " (jitter 10 ms" + (", online RTT)" if r.get("online_rtt") else ")")
         if r.get("plant_mass_factor"):
             tag += f" (plant mass x{r['plant_mass_factor']})"
+        if r.get("clamp"):
+            tag += f" (reference clamped to {r['clamp']} m)"
         lines.append(
             f"{r['step']:<8} {r['rtt_ms']:<7.1f} {_fmt(r['compensated']):<5} {_fmt(r['stable']):<6} "  # noqa: E501
             f"{_fmt(r['crashed']):<7} {_fmt(r['overshoot_pct'])}  {_fmt(r['max_overshoot_pct'])}  "
@@ -890,6 +956,7 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
                 r.get("jitter", 0.0),
                 r.get("online_rtt", False),
                 r.get("plant_mass_factor", 1.0),
+                r.get("clamp"),
                 r["stable"],
                 r["crashed"],
                 r["max_overshoot_pct"],
@@ -914,6 +981,19 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             and len(r)
             and "jitter" not in r
             and "plant_mass_factor" not in r
+            and "clamp" not in r
+        ),
+        None,
+    )
+    goal_clamped = next(
+        (
+            r
+            for r in results
+            if r["step"] == first_step
+            and r["compensated"]
+            and r["rtt_periods"] == max(rtts)
+            and r.get("clamp") == NMPC_CLAMP
+            and "plant_mass_factor" not in r
         ),
         None,
     )
@@ -927,6 +1007,8 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             "results": results,
             "threshold": threshold,
             "goal_rtt_max_compensated": goal,
+            "goal_rtt_max_compensated_clamped": goal_clamped,
+            "nmpc_clamp_m": NMPC_CLAMP,
         },
         fig,
         [
@@ -937,6 +1019,7 @@ def exp_delay(ctx: _Ctx) -> dict[str, Any]:
             "jitter_s",
             "online_rtt",
             "plant_mass_factor",
+            "clamp_m",
             "stable",
             "crashed",
             "max_overshoot_pct",

@@ -141,12 +141,57 @@ _OSQP_DEFAULTS = {
 }
 
 
-class OSQPDense:
+class _OSQPPolishOnDemand:
+    """Polishing only when the ADMM solution has an active set.
+
+    OSQP 1.x prints ``"Polishing not needed - no active set detected at optimal
+    point"`` from C on stdout (even with ``verbose=False``) whenever polishing is on
+    and no constraint is active - in an RTI that is most solves. With
+    ``polishing=True`` (the default) the backend therefore sets OSQP up *without*
+    polishing; after a solve it applies OSQP's own active-set test (``z - l < -y``:
+    lower active, ``u - z < y``: upper active; here on the unscaled iterate and only
+    for duals with ``|y| > eps_abs``) and, if some row is active, re-solves once with
+    ``polishing=True, check_termination=1`` from the warm start (one ADMM iteration
+    plus the polish). Result: polished whenever polishing does something, silent
+    otherwise, and no extra cost on inactive solves.
+    """
+
+    def _init_polish(self, settings: dict) -> dict:
+        self.settings = {**_OSQP_DEFAULTS, **settings}
+        self._polish = bool(self.settings.get("polishing", False))
+        self._check_term = int(self.settings.get("check_termination", 25))
+        self._ytol = float(self.settings.get("eps_abs", 1e-7))
+        return {**self.settings, "polishing": False}
+
+    def _solve_polished(self, solver, z_of_x, lo, hi):  # noqa: ANN001, ANN202
+        res = solver.solve(raise_error=False)
+        if not self._polish or res.info.status_val != self._osqp.SolverStatus.OSQP_SOLVED:
+            return res, res.info.iter
+        x, y = res.x, res.y
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            return res, res.info.iter
+        z = np.clip(z_of_x(x), lo, hi)
+        t = self._ytol
+        active = np.any(((y < -t) & (z - lo < -y)) | ((y > t) & (hi - z < y)))
+        if not active:
+            return res, res.info.iter
+        iters = res.info.iter
+        solver.update_settings(polishing=True, check_termination=1)
+        try:
+            res = solver.solve(raise_error=False)
+        finally:
+            solver.update_settings(polishing=False, check_termination=self._check_term)
+        return res, iters + res.info.iter
+
+
+class OSQPDense(_OSQPPolishOnDemand):
     """Condensed QP with OSQP (dense matrices stored with a full sparsity pattern).
 
     Args:
         **settings: OSQP 1.x settings overriding ``eps_abs=eps_rel=1e-7``,
             ``polishing=True``, ``warm_starting=True``, ``max_iter=10000``.
+            ``polishing=True`` polishes only solutions with an active set (see
+            :class:`_OSQPPolishOnDemand`; keeps OSQP silent).
     """
 
     name = "osqp_dense"
@@ -155,7 +200,7 @@ class OSQPDense:
         import osqp
 
         self._osqp = osqp
-        self.settings = {**_OSQP_DEFAULTS, **settings}
+        self._setup_settings = self._init_polish(settings)
         self._solver = None
 
     def solve(self, H, f, A, lo, hi) -> QPOutput:  # noqa: ANN001
@@ -178,19 +223,23 @@ class OSQPDense:
                 Acsc.data = Ax[self._perm]
                 P.data = Px[self._pperm]
                 self._solver = self._osqp.OSQP()
-                self._solver.setup(P=P, q=f, A=Acsc, l=lo, u=hi, **self.settings)
+                self._solver.setup(P=P, q=f, A=Acsc, l=lo, u=hi, **self._setup_settings)
             else:
                 self._solver.update(q=f, l=lo, u=hi, Px=Px[self._pperm], Ax=Ax[self._perm])
-            res = self._solver.solve(raise_error=False)
+            res, iters = self._solve_polished(
+                self._solver, lambda x: np.concatenate([x, A @ x]) if m else x, lo, hi
+            )
         except Exception:
             self._solver = None
             return QPOutput("failed", None, 0)
         status = _osqp_status(res)
         ok = status == "success" and np.all(np.isfinite(res.x))
-        return QPOutput(status if ok or status != "success" else "failed", res.x.copy() if ok else None, res.info.iter)
+        return QPOutput(
+            status if ok or status != "success" else "failed", res.x.copy() if ok else None, iters
+        )
 
 
-class OSQPSparse:
+class OSQPSparse(_OSQPPolishOnDemand):
     """Sparse multiple-shooting QP (2.58) with OSQP, in ``(dx_0, du_0, ..., dx_N, sl, su)``.
 
     The sparsity pattern (dense blocks ``A_k, B_k, C_k, H_k``) is built once; every
@@ -212,7 +261,7 @@ class OSQPSparse:
         import osqp
 
         self._osqp = osqp
-        self.settings = {**_OSQP_DEFAULTS, **settings}
+        self._setup_settings = self._init_polish(settings)
         self.N, self.nx, self.nu = N, nx, nu
         nw = nx + nu
         self.nw = nw
@@ -334,18 +383,19 @@ class OSQPSparse:
                 self._A.data = Ax
                 self._P.data = Px
                 self._solver = self._osqp.OSQP()
-                self._solver.setup(P=self._P, q=q, A=self._A, l=lo, u=hi, **self.settings)
+                self._solver.setup(P=self._P, q=q, A=self._A, l=lo, u=hi, **self._setup_settings)
             else:
                 self._solver.update(q=q, l=lo, u=hi, Px=Px, Ax=Ax)
-            res = self._solver.solve(raise_error=False)
+            self._A.data = Ax  # current values (pattern fixed): for the active-set test
+            res, iters = self._solve_polished(self._solver, self._A.__matmul__, lo, hi)
         except Exception:
             self._solver = None
             return QPOutput("failed", None, 0)
         status = _osqp_status(res)
         if status != "success" or not np.all(np.isfinite(res.x)):
-            return QPOutput(status if status != "success" else "failed", None, res.info.iter)
+            return QPOutput(status if status != "success" else "failed", None, iters)
         x = res.x
         W = x[: N * nw].reshape(N, nw)
         dx = np.vstack([W[:, :nx], x[N * nw : N * nw + nx][None, :]])
         vout = np.concatenate([W[:, nx:].reshape(-1), x[N * nw + nx :]])
-        return QPOutput("success", vout, res.info.iter, dx=dx)
+        return QPOutput("success", vout, iters, dx=dx)
