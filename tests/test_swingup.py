@@ -10,7 +10,7 @@ import pytest
 from nmpc_gym.experiments.swingup import VARIANTS, format_table, main, run_variant
 from nmpc_gym.policies import available_policies
 
-POLICY = "pendubot-ddpg-unshaped"  # TODO(lead): the shipped default once chosen
+POLICY = "pendubot-ddpg"
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,8 @@ prints the median (and p10) time per call of
 * the ``n_steps`` rollout with each :meth:`ReferencePolicy.rollout` backend,
 
 all in this process, with ratios against the SB3 rollout. Timings depend on the
-machine and its load; run it on an idle machine.
+machine and its load; run it on an idle machine (the CPU-time column is less
+sensitive to other processes sharing the cores).
 """
 
 from __future__ import annotations
@@ -27,14 +28,19 @@ __all__ = ["benchmark_rollout", "main"]
 
 def _time(fn: Callable[[], Any], number: int, repeat: int) -> dict[str, float]:
     fn()
-    samples = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for _ in range(number):
             fn()
-        samples.append((time.perf_counter() - t0) / number * 1e6)
-    s = np.array(samples)
-    return {"median_us": float(np.median(s)), "p10_us": float(np.percentile(s, 10))}
+        wall.append((time.perf_counter() - t0) / number * 1e6)
+        cpu.append((time.process_time() - c0) / number * 1e6)
+    w, c = np.array(wall), np.array(cpu)
+    return {
+        "median_us": float(np.median(w)),
+        "p10_us": float(np.percentile(w, 10)),
+        "cpu_median_us": float(np.median(c)),
+    }
 
 
 def benchmark_rollout(
@@ -95,13 +101,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = p.parse_args(argv)
     res = benchmark_rollout(a.policy, a.n_steps, a.dt, a.number, a.repeat)
     base = res["sb3_rollout"]["median_us"]
-    print(f"{a.policy}: {a.n_steps}-step rollout at dt = {a.dt} s (median / p10 per call)")
+    print(
+        f"{a.policy}: {a.n_steps}-step rollout at dt = {a.dt} s "
+        "(wall median / wall p10 / CPU-time median per call)"
+    )
     for k, v in res.items():
         if isinstance(v, dict) and "median_us" in v:
             ratio = (
                 f"  x{base / v['median_us']:.1f} vs SB3 rollout" if k.startswith("rollout") else ""
             )
-            print(f"  {k:18s} {v['median_us']:9.1f} us {v['p10_us']:9.1f} us{ratio}")
+            print(
+                f"  {k:18s} {v['median_us']:9.1f} us {v['p10_us']:9.1f} us "
+                f"{v['cpu_median_us']:9.1f} us{ratio}"
+            )
         elif isinstance(v, dict):
             print(f"  {k:18s} unavailable: {v['error']}")
     if a.json:

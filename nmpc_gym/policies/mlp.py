@@ -91,20 +91,22 @@ class PendubotObservation:
 
 
 def observation_for(env_or_id: Any) -> PendubotObservation:
-    """The raw-state -> observation map of a package env (instance or id)."""
-    env_id = env_or_id if isinstance(env_or_id, str) else None
-    if env_id is None:
-        spec = getattr(env_or_id, "spec", None)
-        env_id = spec.id if spec is not None else None
+    """The raw-state -> observation map of a package env (an instance, wrapped or not, or an id).
+
+    Raises:
+        ValueError: if the env has no known map (pass ``observe=`` explicitly then).
+    """
+    if isinstance(env_or_id, str):
+        if env_or_id == "nmpc_gym/Pendubot-v0":
+            return PendubotObservation()
+    else:
+        from nmpc_gym.envs.pendubot import PendubotEnv
+
         base = getattr(env_or_id, "unwrapped", env_or_id)
-        if env_id is None and type(base).__name__ == "PendubotEnv":
-            env_id = "nmpc_gym/Pendubot-v0"
-        if env_id == "nmpc_gym/Pendubot-v0":
-            return PendubotObservation(getattr(base, "VEL_OBS_MAX", 100.0))
-    if env_id == "nmpc_gym/Pendubot-v0":
-        return PendubotObservation()
+        if isinstance(base, PendubotEnv):
+            return PendubotObservation(base.VEL_OBS_MAX)
     raise ValueError(
-        f"observation_for: no raw-state observation map known for {env_id!r}; "
+        f"observation_for: no raw-state observation map known for {env_or_id!r}; "
         "pass observe=... explicitly"
     )
 
@@ -393,7 +395,7 @@ class ReferencePolicy:
         from nmpc_gym._casadi import BufferedFunction
 
         F = self.model.discretize(dt, substeps)  # type: ignore[union-attr]
-        # MX: dense mat-vecs stay single nodes (fast in the VM, compact C)
+        # MX: dense mat-vecs stay single nodes (fast in CasADi's VM)
         x = ca.MX.sym("x", self.model.nx)  # type: ignore[union-attr]
         u = self.casadi_function(self.observe_fn.symbolic(x))  # type: ignore[union-attr]
         step = ca.Function("policy_step", [x], [F(x, u), u], ["x"], ["x_next", "u"])
@@ -413,13 +415,18 @@ class ReferencePolicy:
                         repr(self.model),
                         self.observe_fn.__dict__,  # type: ignore[union-attr]
                         ca.__version__,
+                        CFLAGS,
+                        "sx",
                     )
                 ).encode()
             ).hexdigest()[:16]
             name = f"nmpc_gym_rollout_{tag}"
+            # for C, the step expanded to SX: straight-line code beats the generic
+            # sparse mat-vec loops MX generates (~35 vs ~48 us for 10 steps here)
+            roll_c = step.expand().mapaccum("policy_rollout", int(n_steps))
             xm = ca.MX.sym("x0", self.model.nx)  # type: ignore[union-attr]
             try:
-                fun = _compile(ca.Function(name, [xm], roll(xm), ["x0"], ["X", "U"]))
+                fun = _compile(ca.Function(name, [xm], roll_c(xm), ["x0"], ["X", "U"]))
             except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
                 if backend == "compiled":
                     raise RuntimeError(
@@ -686,6 +693,10 @@ def as_policy(
     raise TypeError(f"as_policy: cannot make a policy out of {type(obj).__name__}")
 
 
+#: Compiler flags of the compiled rollouts (``$NMPC_GYM_CFLAGS`` overrides).
+CFLAGS = tuple(os.environ.get("NMPC_GYM_CFLAGS", "-O2").split())
+
+
 def cache_dir() -> Path:
     """Directory of compiled rollouts: ``$NMPC_GYM_CACHE`` or ``~/.cache/nmpc_gym``."""
     root = os.environ.get("NMPC_GYM_CACHE") or os.path.join(
@@ -718,7 +729,7 @@ def _compile(fun: Any) -> Any:
             src = Path(tmp) / f"{name}.c"
             tmp_so = Path(tmp) / f"{name}.so"
             subprocess.run(
-                [cc, "-O1", "-shared", "-fPIC", str(src), "-o", str(tmp_so), "-lm"],
+                [cc, *CFLAGS, "-shared", "-fPIC", str(src), "-o", str(tmp_so), "-lm"],
                 check=True,
                 capture_output=True,
                 timeout=120,

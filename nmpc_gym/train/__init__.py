@@ -1,0 +1,53 @@
+"""Training entry points: stable-baselines3 DDPG reference policies.
+
+>>> from nmpc_gym.train import DDPGConfig
+>>> DDPGConfig().net
+[64, 64]
+
+Run from the shell with ``python -m nmpc_gym.train ddpg --help``. Subcommands:
+``ddpg`` (train), ``select`` (re-pick a run's checkpoint by another criterion, no
+retraining), ``ship`` (copy a run into ``nmpc_gym/policies/data``), ``plot``.
+
+How the shipped Pendubot policies were made (the exact commands, seeds and
+figures are in their cards, ``nmpc_gym.policies.policy_card(name)``):
+
+1. from scratch, no shaping: swings up within ~70k steps but parks near
+   ``q1 = 0.23, q2 = -0.23`` -- the env reward is flat at the top;
+2. fine-tune with :class:`UprightBonus`: ``pendubot-ddpg-unshaped`` (fast swing-up,
+   ~0.9 s, far beyond the chapter-4 velocity limits);
+3. fine-tune with ``limit_penalty`` and the LQR switch in the loop
+   (:class:`LQRAssist`), then ``select --select-on both``: ``pendubot-ddpg``.
+
+From scratch with ``limit_penalty`` DDPG settles in the up-down posture (link 1 up,
+link 2 hanging); a large penalty (3) on a swing-up policy does the same.
+"""
+
+from __future__ import annotations
+
+from nmpc_gym.train.ddpg import (
+    DDPGConfig,
+    LQRAssist,
+    SwingUpEvalCallback,
+    UprightBonus,
+    make_train_env,
+    train_ddpg,
+)
+from nmpc_gym.train.evaluation import (
+    EpisodeResult,
+    SwingUpEvaluation,
+    evaluate_swingup,
+    swingup_metrics,
+)
+
+__all__ = [
+    "DDPGConfig",
+    "EpisodeResult",
+    "LQRAssist",
+    "SwingUpEvalCallback",
+    "SwingUpEvaluation",
+    "UprightBonus",
+    "evaluate_swingup",
+    "make_train_env",
+    "swingup_metrics",
+    "train_ddpg",
+]
