@@ -52,3 +52,14 @@ def test_ci_runs_readme_test_command():
     # The README opens with exactly the two set-up commands (main job first).
     blocks = [ln for ln in lines if ln.startswith("python3 -m venv")]
     assert len(blocks) >= 2 and blocks[1] == cmd
+
+
+def test_readme_python_example_runs():
+    readme = (ROOT / "README.md").read_text()
+    start = readme.index("```python\n") + len("```python\n")
+    code = readme[start : readme.index("```", start)]
+    namespace: dict = {}
+    exec(compile(code, "README.md", "exec"), namespace)
+    info = namespace["info"]["safety_filter"]
+    assert info["qp_status"] == "success"
+    assert abs(info["applied"][0]) <= 0.4
