@@ -7,10 +7,16 @@ import json
 import numpy as np
 import pytest
 
-from nmpc_gym.experiments.swingup import VARIANTS, format_table, main, run_variant
+from nmpc_gym.experiments.swingup import (
+    DEFAULT_POLICY,
+    VARIANTS,
+    format_table,
+    main,
+    run_variant,
+)
 from nmpc_gym.policies import available_policies
 
-POLICY = "pendubot-ddpg"
+POLICY = DEFAULT_POLICY
 
 
 @pytest.fixture(scope="module")
