@@ -33,7 +33,7 @@ BACKENDS = ("daqp_condensed", "osqp_condensed", "osqp_sparse")
 COMPARE = False
 
 
-def _configs(ocp, backends):  # noqa: ANN001
+def _configs(ocp, backends):
     """(backend, condensing) pairs: the default, plus the pre-kernel baseline if COMPARE."""
     out = []
     for qp in backends:
@@ -50,7 +50,7 @@ def _stats(vals: list[float]) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
-def run_loop(solver: RTISolver, x: np.ndarray, sim, steps: int, ref_fn) -> dict:  # noqa: ANN001
+def run_loop(solver: RTISolver, x: np.ndarray, sim, steps: int, ref_fn) -> dict:
     tot, prep, fb, qp, fails = [], [], [], [], 0
     for k in range(steps):
         ref_fn(solver, k)
@@ -65,12 +65,17 @@ def run_loop(solver: RTISolver, x: np.ndarray, sim, steps: int, ref_fn) -> dict:
         x = sim(x, r.u0)[0].copy()
     m, p99 = _stats(tot)
     return {
-        "median_us": m, "p99_us": p99, "prep_us": _stats(prep)[0], "feedback_us": _stats(fb)[0],
-        "qp_us": _stats(qp)[0], "fallbacks": fails, "final_state": x.tolist(),
+        "median_us": m,
+        "p99_us": p99,
+        "prep_us": _stats(prep)[0],
+        "feedback_us": _stats(fb)[0],
+        "qp_us": _stats(qp)[0],
+        "fallbacks": fails,
+        "final_state": x.tolist(),
     }
 
 
-def bench_pendubot(steps: int, backends) -> list[dict]:  # noqa: ANN001
+def bench_pendubot(steps: int, backends) -> list[dict]:
     model = Pendubot()
     ocp = pendubot_ocp(model)
     sim = model.simulator(0.002)
@@ -79,8 +84,13 @@ def bench_pendubot(steps: int, backends) -> list[dict]:  # noqa: ANN001
     for qp, cond in _configs(ocp, backends):
         s = RTISolver(ocp, qp_solver=qp, codegen=True, condensing=cond)
         r = run_loop(s, x0.copy(), sim, steps, lambda s, k: None)
-        r.update(robot="pendubot", N=ocp.N, backend=qp, condensing=s.condensing,
-                 compile_s=s.compile_time + s.kernel_compile_time)
+        r.update(
+            robot="pendubot",
+            N=ocp.N,
+            backend=qp,
+            condensing=s.condensing,
+            compile_s=s.compile_time + s.kernel_compile_time,
+        )
         out.append(r)
     t0 = time.perf_counter()
     ip = solve_ocp_ipopt(ocp, x0, tol=1e-8)
@@ -90,7 +100,7 @@ def bench_pendubot(steps: int, backends) -> list[dict]:  # noqa: ANN001
     return out
 
 
-def bench_crazyflie(steps: int, Ns, backends) -> list[dict]:  # noqa: ANN001
+def bench_crazyflie(steps: int, Ns, backends) -> list[dict]:
     model = Crazyflie()
     sim = model.simulator(0.015)
     x_h, u_h = model.hover()
@@ -100,7 +110,7 @@ def bench_crazyflie(steps: int, Ns, backends) -> list[dict]:  # noqa: ANN001
         ocp = crazyflie_ocp(N=N, model=model)
         yref = np.tile(np.concatenate([x_goal, u_h]), (N, 1))
 
-        def ref_fn(s, k, yref=yref):  # noqa: ANN001
+        def ref_fn(s, k, yref=yref):
             if k == 0:
                 s.set_reference(yref, x_goal)  # position step at t = 0
 
@@ -109,11 +119,16 @@ def bench_crazyflie(steps: int, Ns, backends) -> list[dict]:  # noqa: ANN001
             s = RTISolver(ocp, qp_solver=qp, codegen=True, condensing=cond)
             s.reset(x_h, u_h)
             r = run_loop(s, x_h.copy(), sim, steps, ref_fn)
-            r.update(robot="crazyflie", N=N, backend=qp, condensing=s.condensing,
-                     compile_s=s.compile_time + s.kernel_compile_time)
+            r.update(
+                robot="crazyflie",
+                N=N,
+                backend=qp,
+                condensing=s.condensing,
+                compile_s=s.compile_time + s.kernel_compile_time,
+            )
             out.append(r)
         ip = solve_ocp_ipopt(ocp, x_h, yref=yref, yref_e=x_goal, tol=1e-8)
-        for r in out[-len(cfgs):]:
+        for r in out[-len(cfgs) :]:
             r["ipopt_us"] = ip.time * 1e6
     return out
 
@@ -128,17 +143,27 @@ def main() -> None:
     COMPARE = args.compare
     steps = 300 if args.quick else 1500
     Ns = (10, 50) if args.quick else (10, 20, 30, 40, 50)
-    rows = bench_pendubot(steps, BACKENDS) + bench_crazyflie(steps if not args.quick else 200, Ns, BACKENDS)
-    hdr = f"{'robot':10s} {'N':>3s} {'backend':15s} {'cond':6s} {'median':>8s} {'p99':>8s} {'prep':>7s} {'fdbk':>7s} {'qp':>7s} {'fb#':>4s} {'ipopt':>9s} {'ratio':>6s} {'cc[s]':>6s}"
+    rows = bench_pendubot(steps, BACKENDS) + bench_crazyflie(
+        steps if not args.quick else 200, Ns, BACKENDS
+    )
+    hdr = (
+        f"{'robot':10s} {'N':>3s} {'backend':15s} {'cond':6s} {'median':>8s} {'p99':>8s} "
+        f"{'prep':>7s} {'fdbk':>7s} {'qp':>7s} {'fb#':>4s} {'ipopt':>9s} "
+        f"{'ratio':>6s} {'cc[s]':>6s}"
+    )
     print(hdr)
     print("-" * len(hdr))
     for r in rows:
         print(
-            f"{r['robot']:10s} {r['N']:3d} {r['backend']:15s} {r['condensing']:6s} {r['median_us']:8.1f} "
-            f"{r['p99_us']:8.1f} {r['prep_us']:7.1f} {r['feedback_us']:7.1f} {r['qp_us']:7.1f} "
-            f"{r['fallbacks']:4d} {r['ipopt_us']:9.0f} {r['ipopt_us'] / r['median_us']:6.0f} {r['compile_s']:6.2f}"
+            f"{r['robot']:10s} {r['N']:3d} {r['backend']:15s} {r['condensing']:6s} "
+            f"{r['median_us']:8.1f} {r['p99_us']:8.1f} {r['prep_us']:7.1f} "
+            f"{r['feedback_us']:7.1f} {r['qp_us']:7.1f} {r['fallbacks']:4d} "
+            f"{r['ipopt_us']:9.0f} {r['ipopt_us'] / r['median_us']:6.0f} {r['compile_s']:6.2f}"
         )
-    print("times in microseconds per RTI step (prepare + feedback, from Python); ratio = IPOPT / RTI median")
+    print(
+        "times in microseconds per RTI step (prepare + feedback, from Python); "
+        "ratio = IPOPT / RTI median"
+    )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(rows, fh, indent=2)

@@ -62,12 +62,26 @@ def test_nonlinear_cost_constraints_and_parameters_match_ipopt():
     """NLS output, a soft nonlinear path constraint with a stage parameter, L1 + L2."""
     model = Pendubot()
     ocp = OCP(
-        model, N=8, dt=np.linspace(0.002, 0.004, 8), steps=2, n_p=1,
+        model,
+        N=8,
+        dt=np.linspace(0.002, 0.004, 8),
+        steps=2,
+        n_p=1,
         cost_y_expr=lambda x, u, p: _nls(x, u),
         cost_y_expr_e=lambda x, p: x[:2],
-        W=[3, 3, 1, 1, 5], W_e=[10, 10], lbu=[-0.4], ubu=[0.4],
-        con_h_expr=lambda x, u, p: x[2] + p[0] * x[3], lh=[-6.0], uh=[6.0], idxsh=[0],
-        Zl=[5.0], Zu=[5.0], zl=[1.0], zu=[1.0], p=[0.5],
+        W=[3, 3, 1, 1, 5],
+        W_e=[10, 10],
+        lbu=[-0.4],
+        ubu=[0.4],
+        con_h_expr=lambda x, u, p: x[2] + p[0] * x[3],
+        lh=[-6.0],
+        uh=[6.0],
+        idxsh=[0],
+        Zl=[5.0],
+        Zu=[5.0],
+        zl=[1.0],
+        zu=[1.0],
+        p=[0.5],
     )
     x0 = np.array([0.2, -0.1, 9.0, 1.0])
     ref = solve_ocp_ipopt(ocp, x0)
@@ -89,8 +103,12 @@ def test_backends_and_condensers_agree_on_the_same_qps():
     x0, _ = ocp.model.hover((0.2, 0.0, -0.1))
     X, U = _crazyflie_guess(ocp, x0)
     steps = {}
-    for qp, cond in [("daqp_condensed", "casadi"), ("daqp_condensed", "numpy"),
-                     ("osqp_condensed", "numpy"), ("osqp_sparse", "auto")]:
+    for qp, cond in [
+        ("daqp_condensed", "casadi"),
+        ("daqp_condensed", "numpy"),
+        ("osqp_condensed", "numpy"),
+        ("osqp_sparse", "auto"),
+    ]:
         s = RTISolver(ocp, qp_solver=qp, condensing=cond, codegen=False, shift=False)
         s.init_trajectory(X, U)
         r = s.step(x0)
@@ -118,8 +136,10 @@ def test_sx_and_numpy_condensing_identical():
     f = condense_sx(N, nx, nu, ng, ng_e)
     args = [np.hstack(list(M)), np.hstack(list(H)), g.T, np.hstack(list(C)), v.T, He, ge, Ce, ve]
     out = f(*args)
-    for name, val in zip(f.name_out(), out):
-        np.testing.assert_allclose(np.array(val).reshape(np.shape(ref[name])), ref[name], atol=1e-10)
+    for name, val in zip(f.name_out(), out, strict=False):
+        np.testing.assert_allclose(
+            np.array(val).reshape(np.shape(ref[name])), ref[name], atol=1e-10
+        )
     # brute force: dense lifted QP
     nz = nx + N * nu
     T = np.zeros((N + 1, nx, nz + 1))
@@ -213,7 +233,10 @@ def test_ocp_validation_names_the_field():
         (dict(W_e=[1, 2, 3]), "OCP.W_e"),
         (dict(N=10, yref=np.zeros((9, 5))), "OCP.yref"),
         (dict(idxbx=[4]), "OCP.idxbx"),
-        (dict(idxbx=[2], lbx=[1], ubx=[2], idxsbx=[1], Zl=[1], Zu=[1], zl=[0], zu=[0]), "OCP.idxsbx"),
+        (
+            dict(idxbx=[2], lbx=[1], ubx=[2], idxsbx=[1], Zl=[1], Zu=[1], zl=[0], zu=[0]),
+            "OCP.idxsbx",
+        ),
         (dict(lbu=[1.0], ubu=[-1.0]), "OCP.lbu/ubu"),
         (dict(dt=-1.0), "OCP.dt"),
         (dict(idxbx=[2], lbx=[-1], ubx=[1], idxsbx=[0]), "OCP.Zl"),
@@ -304,8 +327,9 @@ def test_codegen_falls_back_without_compiler(tmp_path, monkeypatch):
     from nmpc_gym.nmpc import codegen
 
     with pytest.warns(RuntimeWarning, match="no C compiler"):
-        fun, secs, ok = codegen.compile_function(RTISolver(pendubot_ocp(), codegen=False)._prep.fun,
-                                                 compiler="no-such-cc")
+        _fun, _secs, ok = codegen.compile_function(
+            RTISolver(pendubot_ocp(), codegen=False)._prep.fun, compiler="no-such-cc"
+        )
     assert not ok
 
 
@@ -353,8 +377,17 @@ def test_c_condenser_matches_numpy_and_riccati_matches_dense_solve():
     ge, Ce, ve = rng.normal(size=nx), rng.normal(size=(ng_e, nx)), rng.normal(size=ng_e)
     ref = NumpyCondenser(N, nx, nu, ng, ng_e)(M, H, g, C, v, He, ge, Ce, ve)
     F = np.asfortranarray
-    stage = [F(np.hstack(list(M))), F(np.hstack(list(H))), F(g.T), F(np.hstack(list(C))), F(v.T),
-             F(He), ge.copy(), F(Ce), ve.copy()]
+    stage = [
+        F(np.hstack(list(M))),
+        F(np.hstack(list(H))),
+        F(g.T),
+        F(np.hstack(list(C))),
+        F(v.T),
+        F(He),
+        ge.copy(),
+        F(Ce),
+        ve.copy(),
+    ]
     nU, nr = N * nu, N * ng + ng_e
     Hqp = np.full((nU + nsl, nU + nsl), 7.0)
     Aqp = np.zeros((nr - skip, nU + nsl))
@@ -467,12 +500,21 @@ def test_ipopt_soft_terminal_and_path_constraints_are_consistent():
     ocp = pendubot_ocp(
         N=15,
         con_h_expr=lambda x, u, p: ca.vertcat(x[0] + x[1]),
-        lh=[-0.05], uh=[0.05],
+        lh=[-0.05],
+        uh=[0.05],
         con_h_expr_e=lambda x, p: ca.vertcat(x[0]),
-        lh_e=[-0.01], uh_e=[0.01],
-        idxsh=[0], idxsh_e=[0],
-        Zl=[40.0, 40.0, 10.0], Zu=[40.0, 40.0, 10.0], zl=[0.0, 0.0, 1.0], zu=[0.0, 0.0, 1.0],
-        Zl_e=[40.0, 40.0, 5.0], Zu_e=[40.0, 40.0, 5.0], zl_e=[0.0, 0.0, 0.0], zu_e=[0.0, 0.0, 0.0],
+        lh_e=[-0.01],
+        uh_e=[0.01],
+        idxsh=[0],
+        idxsh_e=[0],
+        Zl=[40.0, 40.0, 10.0],
+        Zu=[40.0, 40.0, 10.0],
+        zl=[0.0, 0.0, 1.0],
+        zu=[0.0, 0.0, 1.0],
+        Zl_e=[40.0, 40.0, 5.0],
+        Zu_e=[40.0, 40.0, 5.0],
+        zl_e=[0.0, 0.0, 0.0],
+        zu_e=[0.0, 0.0, 0.0],
     )
     x0 = np.array([0.3, -0.1, 8.0, 0.0])
     ref = solve_ocp_ipopt(ocp, x0)

@@ -27,7 +27,7 @@ def test_envs_registered_idempotently():
 
 def test_pendubot_makes_through_gym():
     env = gym.make("nmpc_gym/Pendubot-v0")
-    obs, info = env.reset(seed=0)
+    obs, _info = env.reset(seed=0)
     assert obs.shape == (6,)
     assert env.spec.max_episode_steps == 500
     assert env.unwrapped.dt == pytest.approx(0.02)

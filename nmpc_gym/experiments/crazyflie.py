@@ -487,7 +487,7 @@ def exp_horizons(ctx: _Ctx) -> dict[str, Any]:
     ax.legend(fontsize=7)
     lines = [
         f"step, reference clamped to {NMPC_CLAMP} m (PositionNMPC.max_position_error):",
-        "N   step RMSE (x, y, z) [m]    crash  overshoot%  settle[s] | helix RMSE (x, y, z) [m] crash | helix RMSE after 1 s"  # noqa: E501
+        "N   step RMSE (x, y, z) [m]    crash  overshoot%  settle[s] | helix RMSE (x, y, z) [m] crash | helix RMSE after 1 s",  # noqa: E501
     ]
     for r in rows_tab:
         lines.append(

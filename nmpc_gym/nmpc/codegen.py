@@ -139,7 +139,8 @@ def compile_c_source(
     cc = shutil.which(compiler)
     if cc is None:
         warnings.warn(
-            f"nmpc_gym: no C compiler {compiler!r} found; using numpy instead of {Path(source).name}",
+            f"nmpc_gym: no C compiler {compiler!r} found; "
+            f"using numpy instead of {Path(source).name}",
             RuntimeWarning,
             stacklevel=3,
         )

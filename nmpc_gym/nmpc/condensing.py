@@ -242,10 +242,29 @@ class NumpyCondenser:
 
 
 class _CondArgs(ctypes.Structure):
-    _fields_ = [(n, ctypes.c_void_p) for n in (
-        "M", "H", "g", "C", "v", "He", "ge", "Ce", "ve",
-        "Hqp", "Hux", "gu", "Aqp", "Gx", "gc", "K", "kff", "work",
-    )] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
+    _fields_ = [
+        (n, ctypes.c_void_p)
+        for n in (
+            "M",
+            "H",
+            "g",
+            "C",
+            "v",
+            "He",
+            "ge",
+            "Ce",
+            "ve",
+            "Hqp",
+            "Hux",
+            "gu",
+            "Aqp",
+            "Gx",
+            "gc",
+            "K",
+            "kff",
+            "work",
+        )
+    ] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -275,7 +294,7 @@ class CCondenser:
     :attr:`Gx` ``(nrA, nx)``, :attr:`gc`.
     """
 
-    def __init__(self, N, nx, nu, ng, ng_e, stage, Hqp, Aqp, skip, lib):  # noqa: ANN001
+    def __init__(self, N, nx, nu, ng, ng_e, stage, Hqp, Aqp, skip, lib):
         self.N, self.nx, self.nu, self.ng, self.ng_e = N, nx, nu, ng, ng_e
         self._lib = ctypes.CDLL(str(lib))
         d = (ctypes.c_long * 4)()
@@ -284,7 +303,12 @@ class CCondenser:
             raise ValueError(f"CCondenser: kernel built for {tuple(d)}, need {(nx, nu, ng, ng_e)}")
         nU = N * nu
         nrA = N * ng + ng_e - skip
-        if Hqp.shape[0] < nU or not Hqp.flags.c_contiguous or Aqp.shape[0] != nrA or not Aqp.flags.c_contiguous:
+        if (
+            Hqp.shape[0] < nU
+            or not Hqp.flags.c_contiguous
+            or Aqp.shape[0] != nrA
+            or not Aqp.flags.c_contiguous
+        ):
             raise ValueError("CCondenser: Hqp / Aqp have the wrong shape or layout")
         self.stage = stage  # keep the buffers alive
         self.Hqp, self.Aqp = Hqp, Aqp

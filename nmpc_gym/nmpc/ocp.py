@@ -147,8 +147,12 @@ class OCP:
         self.lh = _vector("lh", options.get("lh", np.full(nh, -np.inf)), nh, allow_inf=True)
         self.uh = _vector("uh", options.get("uh", np.full(nh, np.inf)), nh, allow_inf=True)
         _check_order("lh", "uh", self.lh, self.uh)
-        self.lh_e = _vector("lh_e", options.get("lh_e", np.full(nh_e, -np.inf)), nh_e, allow_inf=True)
-        self.uh_e = _vector("uh_e", options.get("uh_e", np.full(nh_e, np.inf)), nh_e, allow_inf=True)
+        self.lh_e = _vector(
+            "lh_e", options.get("lh_e", np.full(nh_e, -np.inf)), nh_e, allow_inf=True
+        )
+        self.uh_e = _vector(
+            "uh_e", options.get("uh_e", np.full(nh_e, np.inf)), nh_e, allow_inf=True
+        )
         _check_order("lh_e", "uh_e", self.lh_e, self.uh_e)
 
         # -- soft constraints (2.58) ---------------------------------------------------------
@@ -199,25 +203,32 @@ class OCP:
                 )
             self.nx, self.nu = model.size1_in(0), model.size1_in(1)
             if model.size1_out(0) != self.nx:
-                raise ValueError(f"OCP.model: xdot has {model.size1_out(0)} rows, expected nx={self.nx}")
+                raise ValueError(
+                    f"OCP.model: xdot has {model.size1_out(0)} rows, expected nx={self.nx}"
+                )
             self.x, self.u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
             f_in = model.n_in()
             self._f = model
         else:
             raise ValueError(
-                f"OCP.model: expected an nmpc_gym Model or a casadi.Function, got {type(model).__name__}"
+                "OCP.model: expected an nmpc_gym Model or a casadi.Function, "
+                f"got {type(model).__name__}"
             )
         n_f = model.size1_in(2) if f_in == 3 else 0
         if n_p is None:
             n_p = n_f
         if not isinstance(n_p, (int, np.integer)) or n_p < 0 or n_p < n_f:
-            raise ValueError(f"OCP.n_p: expected an integer >= {n_f} (parameters of f), got {n_p!r}")
+            raise ValueError(
+                f"OCP.n_p: expected an integer >= {n_f} (parameters of f), got {n_p!r}"
+            )
         self.n_p = int(n_p)
         self.pp = ca.SX.sym("p", self.n_p)
         args = [self.x, self.u] + ([self.pp[:n_f]] if f_in == 3 else [])
         self.f_expl_expr = self._f(*args)
 
-    def _expr(self, name: str, fn: Callable | None, default: ca.SX, terminal: bool = False) -> ca.SX:
+    def _expr(
+        self, name: str, fn: Callable | None, default: ca.SX, terminal: bool = False
+    ) -> ca.SX:
         if fn is None:
             return default
         try:
@@ -318,7 +329,9 @@ def _vector(name: str, value: Any, n: int, allow_inf: bool = False) -> np.ndarra
         raise ValueError(f"OCP.{name}: expected shape ({n},), got shape {np.shape(value)}")
     bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
     if np.any(bad):
-        raise ValueError(f"OCP.{name}: must be {'not NaN' if allow_inf else 'finite'}, got {arr.tolist()}")
+        raise ValueError(
+            f"OCP.{name}: must be {'not NaN' if allow_inf else 'finite'}, got {arr.tolist()}"
+        )
     return arr
 
 
@@ -329,7 +342,9 @@ def _stagewise(name: str, value: Any, rows: int, n: int) -> np.ndarray:
     if arr.ndim <= 1 and arr.size == n:
         arr = np.tile(arr.reshape(1, n), (rows, 1))
     if arr.shape != (rows, n):
-        raise ValueError(f"OCP.{name}: expected shape ({rows}, {n}) or ({n},), got shape {arr.shape}")
+        raise ValueError(
+            f"OCP.{name}: expected shape ({rows}, {n}) or ({n},), got shape {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"OCP.{name}: must be finite")
     return arr
@@ -343,7 +358,9 @@ def _weight(name: str, value: Any, n: int) -> np.ndarray:
         arr = np.full(n, float(arr))
     if arr.ndim == 1:
         if arr.shape != (n,):
-            raise ValueError(f"OCP.{name}: expected {n} diagonal entries or ({n}, {n}), got shape {arr.shape}")
+            raise ValueError(
+                f"OCP.{name}: expected {n} diagonal entries or ({n}, {n}), got shape {arr.shape}"
+            )
         arr = np.diag(arr)
     if arr.shape != (n, n):
         raise ValueError(f"OCP.{name}: expected shape ({n}, {n}), got shape {arr.shape}")

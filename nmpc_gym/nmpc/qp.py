@@ -74,7 +74,7 @@ class DAQPDense:
         self._sense: np.ndarray | None = None
         self._zeros: np.ndarray | None = None
 
-    def solve(self, H, f, A, lo, hi) -> QPOutput:  # noqa: ANN001 - arrays
+    def solve(self, H, f, A, lo, hi) -> QPOutput:
         """``lo <= (v, A v) <= hi``: the first ``n`` entries are simple bounds.
 
         Warm start: the active set of the previous solve (read off its multipliers:
@@ -105,7 +105,7 @@ class DAQPDense:
         if self._sense is not None:
             self._sense[:] = 0
 
-    def _solve(self, H, f, A, lo, hi, sense):  # noqa: ANN001, ANN202
+    def _solve(self, H, f, A, lo, hi, sense):
         try:
             x, _, flag, info = self._daqp.solve(H, f, A, hi, lo, sense.copy(), **self._opts)
         except Exception:  # never let a solver exception escape into a control loop
@@ -116,7 +116,7 @@ class DAQPDense:
         return (status, np.asarray(x), int(info["iterations"]), np.asarray(info["lam"]))
 
 
-def _osqp_status(res) -> str:  # noqa: ANN001
+def _osqp_status(res) -> str:
     import osqp
 
     val = res.info.status_val
@@ -163,7 +163,7 @@ class _OSQPPolishOnDemand:
         self._ytol = float(self.settings.get("eps_abs", 1e-7))
         return {**self.settings, "polishing": False}
 
-    def _solve_polished(self, solver, z_of_x, lo, hi):  # noqa: ANN001, ANN202
+    def _solve_polished(self, solver, z_of_x, lo, hi):
         res = solver.solve(raise_error=False)
         if not self._polish or res.info.status_val != self._osqp.SolverStatus.OSQP_SOLVED:
             return res, res.info.iter
@@ -196,14 +196,14 @@ class OSQPDense(_OSQPPolishOnDemand):
 
     name = "osqp_dense"
 
-    def __init__(self, **settings) -> None:  # noqa: ANN003
+    def __init__(self, **settings) -> None:
         import osqp
 
         self._osqp = osqp
         self._setup_settings = self._init_polish(settings)
         self._solver = None
 
-    def solve(self, H, f, A, lo, hi) -> QPOutput:  # noqa: ANN001
+    def solve(self, H, f, A, lo, hi) -> QPOutput:
         """``lo <= (v, A v) <= hi`` (identity rows for the simple bounds)."""
         n = H.shape[0]
         m = A.shape[0]
@@ -214,11 +214,23 @@ class OSQPDense(_OSQPPolishOnDemand):
             if self._solver is None:
                 self._iu, self._ju = iu, ju
                 P = sp.csc_matrix((Px, (iu, ju)), shape=(n, n))
-                rows = np.concatenate([np.arange(n), np.tile(np.arange(n, n + m), n)]) if m else np.arange(n)
-                cols = np.concatenate([np.arange(n), np.repeat(np.arange(n), m)]) if m else np.arange(n)
-                Acsc = sp.csc_matrix((np.arange(1, Ax.size + 1, dtype=float), (rows, cols)), shape=(n + m, n))
+                rows = (
+                    np.concatenate([np.arange(n), np.tile(np.arange(n, n + m), n)])
+                    if m
+                    else np.arange(n)
+                )
+                cols = (
+                    np.concatenate([np.arange(n), np.repeat(np.arange(n), m)])
+                    if m
+                    else np.arange(n)
+                )
+                Acsc = sp.csc_matrix(
+                    (np.arange(1, Ax.size + 1, dtype=float), (rows, cols)), shape=(n + m, n)
+                )
                 self._perm = Acsc.data.astype(np.int64) - 1
-                Pcsc = sp.csc_matrix((np.arange(1, Px.size + 1, dtype=float), (iu, ju)), shape=(n, n))
+                Pcsc = sp.csc_matrix(
+                    (np.arange(1, Px.size + 1, dtype=float), (iu, ju)), shape=(n, n)
+                )
                 self._pperm = Pcsc.data.astype(np.int64) - 1
                 Acsc.data = Ax[self._perm]
                 P.data = Px[self._pperm]
@@ -257,7 +269,7 @@ class OSQPSparse(_OSQPPolishOnDemand):
 
     name = "osqp_sparse"
 
-    def __init__(self, N, nx, nu, rows, ng, ng_e, soft, Hs_l, Hs_u, **settings) -> None:  # noqa: ANN001, ANN003
+    def __init__(self, N, nx, nu, rows, ng, ng_e, soft, Hs_l, Hs_u, **settings) -> None:
         import osqp
 
         self._osqp = osqp
@@ -316,7 +328,8 @@ class OSQPSparse(_OSQPPolishOnDemand):
         cols_all = np.concatenate(c_list)
         self.nrows = row_s0 + 2 * ns
         A = sp.csc_matrix(
-            (np.arange(1, rows_all.size + 1, dtype=float), (rows_all, cols_all)), shape=(self.nrows, nvar)
+            (np.arange(1, rows_all.size + 1, dtype=float), (rows_all, cols_all)),
+            shape=(self.nrows, nvar),
         )
         self._aperm = A.data.astype(np.int64) - 1
         self._A = A
@@ -345,7 +358,7 @@ class OSQPSparse(_OSQPPolishOnDemand):
         self.row_g0 = row_g0
         self._x = None
 
-    def solve(self, M, H, g, C, v, He, ge, Ce, ve, dx0, lbdu, ubdu, lg, ug, zl, zu) -> QPOutput:  # noqa: ANN001
+    def solve(self, M, H, g, C, v, He, ge, Ce, ve, dx0, lbdu, ubdu, lg, ug, zl, zu) -> QPOutput:
         """Solve the sparse QP for the stage blocks (see :mod:`nmpc_gym.nmpc.stages`).
 
         ``lbdu/ubdu`` are ``(N, nu)`` step bounds, ``lg/ug`` the row bounds of ``rows``

@@ -30,7 +30,13 @@ import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
 from nmpc_gym.nmpc.codegen import compile_function
-from nmpc_gym.nmpc.condensing import CONDENSED_OUTPUTS, CCondenser, NumpyCondenser, condense_sx, sx_condensing_ops
+from nmpc_gym.nmpc.condensing import (
+    CONDENSED_OUTPUTS,
+    CCondenser,
+    NumpyCondenser,
+    condense_sx,
+    sx_condensing_ops,
+)
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.qp import DAQPDense, OSQPDense, OSQPSparse, QPOutput, daqp_available
 from nmpc_gym.nmpc.stages import PREP_OUTPUTS, build_prep
@@ -157,10 +163,13 @@ class RTISolver:
         if not isinstance(ocp, OCP):
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
         if qp_solver not in QP_SOLVERS:
-            raise ValueError(f"RTISolver.qp_solver: expected one of {QP_SOLVERS}, got {qp_solver!r}")
+            raise ValueError(
+                f"RTISolver.qp_solver: expected one of {QP_SOLVERS}, got {qp_solver!r}"
+            )
         if condensing not in ("auto", "casadi", "numpy", "c"):
             raise ValueError(
-                f"RTISolver.condensing: expected 'auto', 'casadi', 'c' or 'numpy', got {condensing!r}"
+                "RTISolver.condensing: expected 'auto', 'casadi', 'c' or 'numpy', "
+                f"got {condensing!r}"
             )
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
@@ -209,12 +218,22 @@ class RTISolver:
         if self._cond_out is not None:
             self._cond_out["gu"] = self._cond_out["gu"].reshape(-1)
             self._cond_out["gc"] = self._cond_out["gc"].reshape(-1)
-        self._np_condenser = NumpyCondenser(N, nx, nu, ng, ng_e) if self.condensing == "numpy" else None
-        self._stage_bufs = tuple(out[k] for k in ("M", "H", "g", "C", "v", "H_e", "g_e", "C_e", "v_e"))
+        self._np_condenser = (
+            NumpyCondenser(N, nx, nu, ng, ng_e) if self.condensing == "numpy" else None
+        )
+        self._stage_bufs = tuple(
+            out[k] for k in ("M", "H", "g", "C", "v", "H_e", "g_e", "C_e", "v_e")
+        )
 
         # -- run-time data live directly in the argument buffers of ``prep`` ---------------
-        a = dict(zip(("X", "U", "P", "Yref", "Yref_e", "W", "W_e", "DT"), self._prep.args, strict=True))
-        self._X, self._U, self._P = _mat(a["X"], nx, N + 1), _mat(a["U"], nu, N), _mat(a["P"], ocp.n_p, N + 1)
+        a = dict(
+            zip(("X", "U", "P", "Yref", "Yref_e", "W", "W_e", "DT"), self._prep.args, strict=True)
+        )
+        self._X, self._U, self._P = (
+            _mat(a["X"], nx, N + 1),
+            _mat(a["U"], nu, N),
+            _mat(a["P"], ocp.n_p, N + 1),
+        )
         self._Yref, self._Yref_e = _mat(a["Yref"], ocp.ny, N), a["Yref_e"].reshape(-1)
         self._Wst, self._We = _mat(a["W"], ocp.ny, N * ocp.ny), _mat(a["W_e"], ocp.ny_e, ocp.ny_e)
         self._X_flat = self._prep._flat_args[0]
@@ -233,8 +252,12 @@ class RTISolver:
         self._ubu_flat = np.tile(ocp.ubu, N)
         self.lbu = self._lbu_flat.reshape(N, nu)  # views: set() writes through
         self.ubu = self._ubu_flat.reshape(N, nu)
-        self._lg = np.concatenate([np.tile(np.concatenate([ocp.lbx, ocp.lh]), N), ocp.lbx, ocp.lh_e])
-        self._ug = np.concatenate([np.tile(np.concatenate([ocp.ubx, ocp.uh]), N), ocp.ubx, ocp.uh_e])
+        self._lg = np.concatenate(
+            [np.tile(np.concatenate([ocp.lbx, ocp.lh]), N), ocp.lbx, ocp.lh_e]
+        )
+        self._ug = np.concatenate(
+            [np.tile(np.concatenate([ocp.ubx, ocp.uh]), N), ocp.ubx, ocp.uh_e]
+        )
         rows, soft, wts = [], [], []  # (stage, row) of QP rows; soft: index into rows
         for k, j, w in ocp.constraint_rows():
             if w is not None:
@@ -267,7 +290,16 @@ class RTISolver:
         qp_options = dict(qp_options or {})
         if self.qp_solver == "osqp_sparse":
             self._backend: Any = OSQPSparse(
-                N, nx, nu, rows, ng, ng_e, soft, self._Zl + SLACK_REG, self._Zu + SLACK_REG, **qp_options
+                N,
+                nx,
+                nu,
+                rows,
+                ng,
+                ng_e,
+                soft,
+                self._Zl + SLACK_REG,
+                self._Zu + SLACK_REG,
+                **qp_options,
             )
         elif self.qp_solver == "daqp_condensed":
             self._backend = DAQPDense(**qp_options)
@@ -295,9 +327,15 @@ class RTISolver:
         self._cc: CCondenser | None = None
         if self.condensing == "c":
             try:
-                self._cc = CCondenser(N, nx, nu, ng, ng_e, self._stage_bufs, self._Hqp, self._Aqp, nbx, kernel)
+                self._cc = CCondenser(
+                    N, nx, nu, ng, ng_e, self._stage_bufs, self._Hqp, self._Aqp, nbx, kernel
+                )
             except (OSError, ValueError) as exc:
-                warnings.warn(f"nmpc_gym: C condensing kernel unusable ({exc}); using numpy", RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"nmpc_gym: C condensing kernel unusable ({exc}); using numpy",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 self.condensing = "numpy"
                 self._np_condenser = NumpyCondenser(N, nx, nu, ng, ng_e)
         if self._cc is not None:
@@ -390,7 +428,9 @@ class RTISolver:
 
         def need(lo: int, hi: int) -> None:
             if not lo <= stage <= hi:
-                raise ValueError(f"RTISolver.set({field!r}): stage must be in [{lo}, {hi}], got {stage}")
+                raise ValueError(
+                    f"RTISolver.set({field!r}): stage must be in [{lo}, {hi}], got {stage}"
+                )
 
         if field == "yref":
             need(0, N)
@@ -413,7 +453,9 @@ class RTISolver:
             lb = vec if field == "lbu" else self.lbu[stage]
             ub = vec if field == "ubu" else self.ubu[stage]
             if np.any(lb > ub):
-                raise ValueError(f"RTISolver.set({field!r}): infeasible bounds, lbu > ubu at stage {stage}")
+                raise ValueError(
+                    f"RTISolver.set({field!r}): infeasible bounds, lbu > ubu at stage {stage}"
+                )
             getattr(self, field)[stage] = vec
         elif field in ("lbx", "ubx", "lh", "uh", "lh_e", "uh_e"):
             terminal = field.endswith("_e")
@@ -432,7 +474,9 @@ class RTISolver:
             other = self._ug if field.startswith("l") else self._lg
             lo, hi = (vec, other[sl]) if field.startswith("l") else (other[sl], vec)
             if np.any(lo > hi):
-                raise ValueError(f"RTISolver.set({field!r}): infeasible bounds (lower > upper) at stage {stage}")
+                raise ValueError(
+                    f"RTISolver.set({field!r}): infeasible bounds (lower > upper) at stage {stage}"
+                )
             target[sl] = vec
         elif field == "x":
             need(0, N)
@@ -484,7 +528,15 @@ class RTISolver:
         elif self.condensed:
             if self._np_condenser is not None:
                 c = self._np_condenser(
-                    self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve
+                    self._M,
+                    self._H,
+                    self._g,
+                    self._C,
+                    self._v,
+                    self._He,
+                    self._ge,
+                    self._Ce,
+                    self._ve,
                 )
             else:
                 c = self._cond_out
@@ -494,9 +546,17 @@ class RTISolver:
             rs = self._rs
             self._Aqp[:, :nU] = c["Gu"][rs]
             self._GxA, self._gcA = c["Gx"][rs], c["gc"][rs]
-            self._finite = _finite(c["Huu"]) and _finite(c["T"]) and _finite(self._Aqp) and _finite(c["gc"]) and _finite(c["gu"])
+            self._finite = (
+                _finite(c["Huu"])
+                and _finite(c["T"])
+                and _finite(self._Aqp)
+                and _finite(c["gc"])
+                and _finite(c["gu"])
+            )
         else:
-            self._finite = _finite(self._M) and _finite(self._H) and _finite(self._g) and _finite(self._C)
+            self._finite = (
+                _finite(self._M) and _finite(self._H) and _finite(self._g) and _finite(self._C)
+            )
         self._prepared = True
         self._time_prep = (time.perf_counter() - t0) * 1e6
         return self._time_prep
@@ -563,7 +623,7 @@ class RTISolver:
         tprep = 0.0
         res = None
         step = np.inf
-        for it in range(1, max_iter + 1):
+        for it in range(1, max_iter + 1):  # noqa: B007 - `it` is reported after the loop
             tprep += self.prepare()
             status, dx, dv, qi, tqp = self._qp_step(x0)
             iters += qi
@@ -575,7 +635,11 @@ class RTISolver:
             res = self._apply(alpha * dx, alpha * dv, x0, slacks=dv)
             step = max(np.abs(dx).max(), np.abs(dv[: self._nU]).max() if self._nU else 0.0)
             if sl_prev is not None:
-                step = max(step, np.abs(res.sl - sl_prev[0]).max(initial=0.0), np.abs(res.su - sl_prev[1]).max(initial=0.0))
+                step = max(
+                    step,
+                    np.abs(res.sl - sl_prev[0]).max(initial=0.0),
+                    np.abs(res.su - sl_prev[1]).max(initial=0.0),
+                )
             if step < tol and alpha == 1.0:
                 break
         assert res is not None
@@ -604,7 +668,9 @@ class RTISolver:
             ok = bool(np.all(du >= lbdu - FAST_TOL) and np.all(du <= ubdu + FAST_TOL))
             if ok and self._rowb.size:
                 vals = self._rowb[self._rs]
-                ok = bool(np.all(vals >= self._lgA - FAST_TOL) and np.all(vals <= self._ugA + FAST_TOL))
+                ok = bool(
+                    np.all(vals >= self._lgA - FAST_TOL) and np.all(vals <= self._ugA + FAST_TOL)
+                )
             tqp = (time.perf_counter() - t1) * 1e6
             if ok and _finite(du) and _finite(self._dxb):
                 self._fast_miss = False
@@ -644,7 +710,7 @@ class RTISolver:
             return self._qp_step_c(x0)
         if not self._finite:
             return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
-        N, nU = self.N, self._nU
+        _N, nU = self.N, self._nU
         dx0 = x0 - self._X[:, 0]
         if self.condensed:
             c = self._c
@@ -678,8 +744,22 @@ class RTISolver:
             ubdu = self.ubu - self._U.T
             t1 = time.perf_counter()
             out = self._backend.solve(
-                self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve,
-                dx0, lbdu, ubdu, lg, ug, self._zl, self._zu,
+                self._M,
+                self._H,
+                self._g,
+                self._C,
+                self._v,
+                self._He,
+                self._ge,
+                self._Ce,
+                self._ve,
+                dx0,
+                lbdu,
+                ubdu,
+                lg,
+                ug,
+                self._zl,
+                self._zu,
             )
             tqp = (time.perf_counter() - t1) * 1e6
             if out.status != "success" or out.v is None:
@@ -702,7 +782,9 @@ class RTISolver:
         soft[self._soft] = True
         phi += mu * (lo[~soft].sum() + hi[~soft].sum())
         ls, us = lo[self._soft], hi[self._soft]
-        phi += float(0.5 * self._Zl @ ls**2 + self._zl @ ls + 0.5 * self._Zu @ us**2 + self._zu @ us)
+        phi += float(
+            0.5 * self._Zl @ ls**2 + self._zl @ ls + 0.5 * self._Zu @ us**2 + self._zu @ us
+        )
         return phi
 
     def _line_search(self, dx: np.ndarray, dv: np.ndarray, x0: np.ndarray) -> float:
@@ -721,8 +803,10 @@ class RTISolver:
         self._U[:] = U0
         return alpha
 
-    def _apply(self, dx: np.ndarray, dv: np.ndarray, x0: np.ndarray, slacks: np.ndarray | None = None) -> RTIResult:
-        N, nu, nU, nsr = self.N, self.nu, self._nU, self._nsr
+    def _apply(
+        self, dx: np.ndarray, dv: np.ndarray, x0: np.ndarray, slacks: np.ndarray | None = None
+    ) -> RTIResult:
+        N, _nu, nU, nsr = self.N, self.nu, self._nU, self._nsr
         cost = float(self._cost.sum() + self._cost_e.sum())
         self._X_flat += dx.reshape(-1)
         if slacks is None:
@@ -737,8 +821,13 @@ class RTISolver:
         self._prepared = False
         u0 = np.clip(self._U[:, 0], self.lbu[0], self.ubu[0])
         return RTIResult(
-            u0=u0, x=self._X.T.copy(), u=self._U.T.copy(), sl=sl, su=su,
-            status=RTIStatus.SUCCESS, cost=cost,
+            u0=u0,
+            x=self._X.T.copy(),
+            u=self._U.T.copy(),
+            sl=sl,
+            su=su,
+            status=RTIStatus.SUCCESS,
+            cost=cost,
         )
 
     def _finish(self, res: RTIResult, t0: float, shift: bool | None) -> None:
@@ -754,7 +843,9 @@ class RTISolver:
         self._U[:, :-1] = self._U[:, 1:]
         self._prepared = False
 
-    def _fallback(self, status: RTIStatus, t0: float, tqp: float, iters: int, shift: bool | None) -> RTIResult:
+    def _fallback(
+        self, status: RTIStatus, t0: float, tqp: float, iters: int, shift: bool | None
+    ) -> RTIResult:
         """Never crash: the current iterate (= shifted previous solution) gives ``u0``."""
         if not (np.all(np.isfinite(self._X)) and np.all(np.isfinite(self._U))):
             x_ok = self._X[:, 0] if np.all(np.isfinite(self._X[:, 0])) else None
@@ -764,9 +855,15 @@ class RTISolver:
         u0 = np.where(np.isfinite(u0), u0, np.clip(0.0, lb, ub))
         n = self._ns_max
         res = RTIResult(
-            u0=u0, x=self._X.T.copy(), u=self._U.T.copy(),
-            sl=np.zeros((self.N + 1, n)), su=np.zeros((self.N + 1, n)),
-            status=status, qp_iter=iters, fallback=True, time_qp=tqp,
+            u0=u0,
+            x=self._X.T.copy(),
+            u=self._U.T.copy(),
+            sl=np.zeros((self.N + 1, n)),
+            su=np.zeros((self.N + 1, n)),
+            status=status,
+            qp_iter=iters,
+            fallback=True,
+            time_qp=tqp,
         )
         self._finish(res, t0, shift)
         return res

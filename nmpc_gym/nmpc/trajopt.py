@@ -158,8 +158,13 @@ def solve_ocp_ipopt(
     if U0 is None:
         u_ref = yref[0, nx:] if ocp.cost_y_expr is None else np.zeros(nu)
         U0 = np.tile(np.clip(u_ref, ocp.lbu, ocp.ubu), (N, 1))
-    w0 = np.concatenate([np.asarray(X0, float).T.reshape(-1, order="F"),
-                         np.asarray(U0, float).T.reshape(-1, order="F"), np.zeros(2 * ns)])
+    w0 = np.concatenate(
+        [
+            np.asarray(X0, float).T.reshape(-1, order="F"),
+            np.asarray(U0, float).T.reshape(-1, order="F"),
+            np.zeros(2 * ns),
+        ]
+    )
     t0 = time.perf_counter()
     sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=lbg_all, ubg=ubg_all)
     elapsed = time.perf_counter() - t0
