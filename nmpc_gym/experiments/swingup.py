@@ -251,6 +251,10 @@ def run_variant(
         env = NMPCSafetyFilter(
             env, policy=_SwitchedReference(ddpg, lqr, switch), codegen=codegen, **cfg
         )
+        # Build (and on first use compile) the policy's rollout for this horizon before
+        # the clock runs, so one-off compile times do not enter the loop-time figures.
+        ocp = env.ocp
+        ddpg.rollout(ddpg.model.down_down, ocp.N, float(ocp.dt[0]), ocp.steps)
     episodes: list[EpisodeResult] = []
     record = None
     for i, seed in enumerate(seeds):
