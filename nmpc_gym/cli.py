@@ -89,7 +89,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=_crazyflie)
 
-    p = sub.add_parser("bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)")
+    p = sub.add_parser(
+        "bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)", add_help=False
+    )
     p.add_argument("name")
     p.set_defaults(func=_bench, forward=True)
 
