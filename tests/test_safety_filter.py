@@ -238,3 +238,68 @@ def test_close_releases_the_solver():
     f.step([0.0])
     f.close()
     assert f.solver is None
+
+
+@pytest.mark.parametrize(
+    ("env_id", "proposal"),
+    [
+        ("nmpc_gym/Crazyflie-v0", [30.0, 30.0, 10.0, 10.0]),  # krpm, beyond 22
+        ("nmpc_gym/MikroKopter-v0", [0.2, 0.0756, 0.0756, 0.0756]),  # N m, beyond 0.1285
+    ],
+)
+def test_quadrotor_filters_respect_the_input_bounds(env_id, proposal):
+    f = NMPCSafetyFilter(gym.make(env_id), codegen=False)
+    f.reset(seed=0)
+    lo, hi = f.model.u_min, f.model.u_max
+    for _ in range(10):
+        _, _, terminated, _, info = f.step(proposal)
+        sf = info["safety_filter"]
+        assert sf["qp_status"] == "success"
+        assert np.all(sf["applied"] >= lo - 1e-12) and np.all(sf["applied"] <= hi + 1e-12)
+        assert sf["modified"]
+        if terminated:  # only input bounds are enforced: a full-thrust roll may still crash
+            break
+
+
+def test_hover_proposal_passes_unchanged_on_the_crazyflie():
+    f = NMPCSafetyFilter(gym.make("nmpc_gym/Crazyflie-v0"), codegen=False)
+    f.reset(seed=0)
+    u_hover = f.model.hover()[1]
+    _, _, _, _, info = f.step(u_hover)
+    np.testing.assert_allclose(info["safety_filter"]["applied"], u_hover, atol=1e-6)
+
+
+def test_non_finite_state_estimate_falls_back():
+    calls = {"n": 0}
+
+    def estimator(env):
+        calls["n"] += 1
+        x = env.unwrapped.state
+        return x * np.nan if calls["n"] == 3 else x
+
+    f = make(state_fn=estimator)
+    f.reset(seed=0)
+    for k in range(5):
+        _, _, _, _, info = f.step([0.1])
+        sf = info["safety_filter"]
+        if k == 2:
+            assert sf["fallback"] and sf["qp_status"] == "nan_input"
+        else:
+            assert sf["qp_status"] == "success"
+        assert np.all(np.isfinite(sf["applied"])) and abs(sf["applied"][0]) <= 0.4
+
+
+class DivergingPolicy:
+    """A reference policy whose rollout blows up to inf/NaN."""
+
+    def act_state(self, x):
+        return np.array([np.inf])
+
+
+def test_diverging_reference_is_repaired_not_fatal():
+    f = make(policy=DivergingPolicy())
+    f.reset(seed=0)
+    _, _, _, _, info = f.step()
+    sf = info["safety_filter"]
+    assert sf["reference_repaired"]
+    assert np.all(np.isfinite(sf["applied"])) and abs(sf["applied"][0]) <= 0.4

@@ -19,6 +19,11 @@ ENV_IDS: dict[str, tuple[str, int]] = {
     # The Pendubot behind the NMPC safety filter (actions are proposals), for training
     # policies through the filter.
     "nmpc_gym/PendubotFiltered-v0": ("nmpc_gym.wrappers.safety_filter:make_filtered_pendubot", 500),
+    # The same with a 60 ms look-ahead of the held proposal (N = 3): the id to train on.
+    "nmpc_gym/PendubotFilteredShort-v0": (
+        "nmpc_gym.wrappers.safety_filter:make_filtered_pendubot_short",
+        500,
+    ),
 }
 
 

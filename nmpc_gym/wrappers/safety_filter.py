@@ -90,6 +90,7 @@ class NMPCSafetyFilter(gym.Wrapper):
 
     ``info["safety_filter"]`` after each step holds ``proposed``, ``applied``,
     ``modified``, ``max_slack``, ``predicted_violation``, ``qp_status``, ``fallback``,
+    ``reference_repaired`` (the rollout diverged and was held at its last finite state),
     ``qp_iter``, ``solve_time_us``, ``rollout_time_us`` and ``loop_time_us``.
 
     Example:
@@ -202,21 +203,29 @@ class NMPCSafetyFilter(gym.Wrapper):
     def step(self, action: Any = None):
         t0 = time.perf_counter()
         x = self._state()
-        if action is None:
-            if self.policy is None:
-                raise ValueError(
-                    "NMPCSafetyFilter.step: action is None but no reference policy was given"
-                )
-            self._rollout_policy(x)
-        else:
-            self._rollout_hold(x, self._check_action(action))
-        t1 = time.perf_counter()
-        self._yref[:, : self.model.nx] = self._X[:-1]
-        self._yref[:, self.model.nx :] = self._U
-        self.solver.set_reference(self._yref, self._X[-1])
-        if self.warm_start == "reference" or not self._initialised:
-            self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
-            self._initialised = True
+        if action is None and self.policy is None:
+            raise ValueError(
+                "NMPCSafetyFilter.step: action is None but no reference policy was given"
+            )
+        a = None if action is None else self._check_action(action)
+        repaired = False
+        if np.all(np.isfinite(x)):
+            if a is None:
+                self._rollout_policy(x)
+            else:
+                self._rollout_hold(x, a)
+            repaired = self._sanitize_reference()
+            t1 = time.perf_counter()
+            self._yref[:, : self.model.nx] = self._X[:-1]
+            self._yref[:, self.model.nx :] = self._U
+            self.solver.set_reference(self._yref, self._X[-1])
+            if self.warm_start == "reference" or not self._initialised:
+                self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
+                self._initialised = True
+        else:  # a broken state estimate: the solver falls back (status "nan_input")
+            t1 = time.perf_counter()
+            if a is not None:
+                self._U[0] = a
         res = self.solver.step(x)
         self.last_result = res
         if self.warm_start == "shift" and not self._solver_shift:
@@ -234,6 +243,7 @@ class NMPCSafetyFilter(gym.Wrapper):
             "predicted_violation": self._predicted_violation(res.x),
             "qp_status": str(res.status),
             "fallback": bool(res.fallback),
+            "reference_repaired": repaired,
             "qp_iter": int(res.qp_iter),
             "solve_time_us": float(res.time_total),
             "rollout_time_us": (t1 - t0) * 1e6,
@@ -270,15 +280,37 @@ class NMPCSafetyFilter(gym.Wrapper):
         return a
 
     def _rollout_hold(self, x: np.ndarray, a: np.ndarray) -> None:
-        """Reference = the model driven by the proposed input held over the horizon."""
+        """Reference = the model driven by the proposed input held over the horizon.
+
+        The input reference is the proposal itself; the state reference is what the
+        robot would do with it, i.e. with the proposal saturated by the actuator.
+        """
         X, U = self._X, self._U
         X[0] = x
-        U[:] = a
+        U[:] = np.clip(a, self._lbu, self._ubu)
         if self._hold is not None:
             X[1:] = self._hold(x, U.T)[0].T
-            return
-        for k, sim in enumerate(self._sims):
-            X[k + 1] = sim(X[k], a)[0]
+        else:
+            for k, sim in enumerate(self._sims):
+                X[k + 1] = sim(X[k], U[k])[0]
+        U[:] = a
+
+    def _sanitize_reference(self) -> bool:
+        """Replace a diverging (non-finite) rollout by holding its last finite state.
+
+        Returns whether the reference had to be repaired (reported in ``info``).
+        """
+        X, U = self._X, self._U
+        ok_x = np.all(np.isfinite(X), axis=1)
+        ok_u = np.all(np.isfinite(U), axis=1)
+        if ok_x.all() and ok_u.all():
+            return False
+        if not ok_u.all():
+            U[~ok_u] = np.clip(0.0, self._lbu, self._ubu)
+        if not ok_x.all():
+            bad = max(int(np.argmin(ok_x)), 1)  # X[0] is the (finite) measured state
+            X[bad:] = X[bad - 1]
+        return True
 
     def _shift_by_env_period(self, res: RTIResult) -> None:
         """Warm start: the new solution shifted by one env period (states interpolated)."""
@@ -342,4 +374,31 @@ def make_filtered_pendubot(
 
     return NMPCSafetyFilter(
         PendubotEnv(**env_kwargs), **{**PENDUBOT_FILTERED_DEFAULTS, **(filter_kwargs or {})}
+    )
+
+
+#: Filter settings of ``nmpc_gym/PendubotFilteredShort-v0``: those of
+#: :data:`PENDUBOT_FILTERED_DEFAULTS` with a 3-interval (60 ms) look-ahead. In action-filter
+#: mode the reference is the proposed torque *held* over the whole horizon; a policy does
+#: not hold its torque for 200 ms, so with N = 10 the filter reacts to violations the
+#: policy would never cause and blunts the energy pumping (the shipped swing-up policies
+#: succeed 0/20 through ``PendubotFiltered-v0``, 20/20 through this env; the cliff lies
+#: between N = 6 and N = 7, measured). The velocity bounds are kept just the same.
+PENDUBOT_FILTERED_SHORT_DEFAULTS: dict[str, Any] = {**PENDUBOT_FILTERED_DEFAULTS, "N": 3}
+
+
+def make_filtered_pendubot_short(
+    filter_kwargs: dict[str, Any] | None = None, **env_kwargs: Any
+) -> NMPCSafetyFilter:
+    """Entry point of ``nmpc_gym/PendubotFilteredShort-v0``: as :func:`make_filtered_pendubot`
+    with :data:`PENDUBOT_FILTERED_SHORT_DEFAULTS` (a 60 ms look-ahead of the held proposal),
+    the env to train a swing-up policy *through* the filter on.
+
+    Args:
+        filter_kwargs: :class:`NMPCSafetyFilter` options, merged over
+            :data:`PENDUBOT_FILTERED_SHORT_DEFAULTS`.
+        **env_kwargs: :class:`~nmpc_gym.envs.pendubot.PendubotEnv` arguments.
+    """
+    return make_filtered_pendubot(
+        {**PENDUBOT_FILTERED_SHORT_DEFAULTS, **(filter_kwargs or {})}, **env_kwargs
     )
