@@ -293,7 +293,9 @@ def _needs_lqr(card) -> bool:
     return card["hyperparameters"].get("select_on", "alone") == "lqr"
 
 
-@pytest.mark.parametrize("name", ["pendubot-ddpg", "pendubot-ddpg-unshaped"])
+@pytest.mark.parametrize(
+    "name", ["pendubot-ddpg", "pendubot-ddpg-unshaped", "pendubot-ddpg-filtered"]
+)
 def test_shipped_policy_card(name):
     assert name in available_policies()
     card = policy_card(name)
@@ -336,3 +338,12 @@ def test_shipped_policy_with_lqr_switch_swings_up(shipped):
             used_lqr |= ctl.active
         assert used_lqr and PendubotEnv.is_upright(env.unwrapped.state)
     env.close()
+
+
+def test_policy_trained_through_the_filter_swings_up_through_it():
+    pi = load_policy("pendubot-ddpg-filtered")
+    ev = evaluate_swingup(pi, "nmpc_gym/PendubotFilteredShort-v0", n_episodes=2, seed=321)
+    assert ev.success_rate == 1.0
+    # The filter keeps the sampled velocities at the ch. 4 bounds (7.8, 5) rad/s.
+    assert ev.summary()["peak_dq1"] < 7.8 + 0.05
+    assert ev.summary()["peak_dq2"] < 5.0 + 0.1

@@ -321,3 +321,102 @@ def test_reselect_from_curve(tmp_path):
     assert card["final_evaluation_with_lqr"]["n_episodes"] == 2
     assert card["reselection"]["command"].startswith("python -m nmpc_gym.train select")
     assert (tmp_path / "sel" / "best_model.zip").exists()
+
+
+def test_filtered_short_env_registered_and_defaults_unchanged():
+    from nmpc_gym.wrappers.safety_filter import (
+        PENDUBOT_FILTERED_DEFAULTS,
+        PENDUBOT_FILTERED_SHORT_DEFAULTS,
+        NMPCSafetyFilter,
+    )
+
+    assert PENDUBOT_FILTERED_DEFAULTS["N"] == 10  # the v0 env is untouched
+    assert PENDUBOT_FILTERED_SHORT_DEFAULTS == {**PENDUBOT_FILTERED_DEFAULTS, "N": 3}
+    env = gym.make("nmpc_gym/PendubotFilteredShort-v0", limit_penalty=1.5)
+    f = env.unwrapped if isinstance(env.unwrapped, NMPCSafetyFilter) else env
+    while not isinstance(f, NMPCSafetyFilter):
+        f = f.env
+    assert f.ocp.N == 3 and np.allclose(f.ocp.dt, 0.02) and f.warm_start == "shift"
+    assert f.env.unwrapped.limit_penalty == 1.5
+    env.close()
+
+
+def test_shipped_policy_swings_up_through_short_filter_not_v0():
+    """The diagnosis in numbers: the 200 ms hold look-ahead of PendubotFiltered-v0 blocks
+    the shipped swing-up, the 60 ms one of PendubotFilteredShort-v0 lets it through
+    inside the velocity bounds."""
+    from nmpc_gym.policies import load_policy
+
+    pol = load_policy("pendubot-ddpg-unshaped")
+    short = evaluate_swingup(pol, "nmpc_gym/PendubotFilteredShort-v0", n_episodes=2)
+    assert short.success_rate == 1.0
+    assert short.peak_dq1 < 7.8 + 0.1 and short.peak_dq2 < 5.0 + 0.2
+    v0 = evaluate_swingup(pol, "nmpc_gym/PendubotFiltered-v0", n_episodes=1)
+    assert v0.success_rate == 0.0
+
+
+def test_prefill_critic_warmup_and_anchor(tmp_path):
+    from stable_baselines3 import DDPG
+
+    train_ddpg(_tiny(tmp_path, steps=100, eval_every=0, final_episodes=0))
+    src = tmp_path / "run" / "final_model.zip"
+    o = np.random.default_rng(0).uniform(-1, 1, (64, 6)).astype(np.float32)
+    a0 = DDPG.load(src, device="cpu").predict(o, deterministic=True)[0]
+    moved = {}
+    for bc in (0.0, 1e3):
+        out = tmp_path / f"ft_bc{bc:g}"
+        cfg = _tiny(
+            tmp_path,
+            steps=100,
+            learning_starts=0,
+            eval_every=0,
+            final_episodes=0,
+            out=str(out),
+            init_from=str(src),
+            prefill_steps=80,
+            critic_warmup=5,
+            policy_delay=2,
+            bc_weight=bc,
+            fresh_optimizers=True,
+            learning_rate=3e-3,
+        )
+        train_ddpg(cfg)
+        hp = json.loads((out / "policy.json").read_text())["hyperparameters"]
+        assert (hp["prefill_steps"], hp["critic_warmup"], hp["policy_delay"]) == (80, 5, 2)
+        assert hp["bc_weight"] == bc and hp["fresh_optimizers"] is True
+        b = DDPG.load(out / "final_model.zip", device="cpu")  # plain DDPG loads it
+        moved[bc] = float(np.abs(b.predict(o, deterministic=True)[0] - a0).mean())
+    assert moved[1e3] < 0.5 * moved[0.0]  # the anchor holds the actor near the initial one
+    # defaults keep SB3's plain DDPG update
+    d = DDPGConfig()
+    assert (d.prefill_steps, d.critic_warmup, d.policy_delay, d.bc_weight) == (0, 0, 1, 0.0)
+    assert d.fresh_optimizers is False
+    with pytest.raises(ValueError):
+        DDPGConfig(bc_weight=-1)
+    with pytest.raises(ValueError):
+        DDPGConfig(policy_delay=0)
+
+
+def test_cli_fine_tuning_options():
+    args = build_parser().parse_args(
+        [
+            "ddpg",
+            "--prefill-steps",
+            "5000",
+            "--critic-warmup",
+            "2000",
+            "--policy-delay",
+            "2",
+            "--bc-weight",
+            "0.5",
+            "--fresh-optimizers",
+        ]
+    )
+    cfg = config_from_args(args)
+    assert cfg.fresh_optimizers is True
+    assert (cfg.prefill_steps, cfg.critic_warmup, cfg.policy_delay, cfg.bc_weight) == (
+        5000,
+        2000,
+        2,
+        0.5,
+    )

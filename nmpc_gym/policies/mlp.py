@@ -90,6 +90,14 @@ class PendubotObservation:
         out[5] = v2 if -vm <= v2 <= vm else math.copysign(vm, v2)
 
 
+#: Env ids whose observation is :class:`PendubotObservation`.
+PENDUBOT_ENV_IDS = (
+    "nmpc_gym/Pendubot-v0",
+    "nmpc_gym/PendubotFiltered-v0",
+    "nmpc_gym/PendubotFilteredShort-v0",
+)
+
+
 def observation_for(env_or_id: Any) -> PendubotObservation:
     """The raw-state -> observation map of a package env (an instance, wrapped or not, or an id).
 
@@ -97,7 +105,8 @@ def observation_for(env_or_id: Any) -> PendubotObservation:
         ValueError: if the env has no known map (pass ``observe=`` explicitly then).
     """
     if isinstance(env_or_id, str):
-        if env_or_id == "nmpc_gym/Pendubot-v0":
+        # The filtered ids wrap the same PendubotEnv, with the same observation.
+        if env_or_id in PENDUBOT_ENV_IDS:
             return PendubotObservation()
     else:
         from nmpc_gym.envs.pendubot import PendubotEnv

@@ -33,6 +33,10 @@ DESCRIPTIONS = {
     "pendubot-ddpg-unshaped": (
         "Pendubot swing-up without the velocity-limit penalty (fast, violates the |dq| limits)"
     ),
+    "pendubot-ddpg-filtered": (
+        "Pendubot swing-up fine-tuned *through* the NMPC safety filter "
+        "(nmpc_gym/PendubotFilteredShort-v0); acts as the filter's proposal"
+    ),
 }
 
 

@@ -160,6 +160,37 @@ def add_ddpg_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
         action="store_true",
         help="train with the LQR switch near up-up in the loop (use --select-on lqr)",
     )
+    p.add_argument(
+        "--prefill-steps",
+        type=int,
+        default=d.prefill_steps,
+        help="fill the replay buffer with this many steps of the initial actor plus noise "
+        "before learning (fine-tuning; use with --learning-starts 0) (default: %(default)s)",
+    )
+    p.add_argument(
+        "--critic-warmup",
+        type=int,
+        default=d.critic_warmup,
+        help="critic-only gradient steps before learning (default: %(default)s)",
+    )
+    p.add_argument(
+        "--policy-delay",
+        type=int,
+        default=d.policy_delay,
+        help="critic updates per actor update (default: %(default)s)",
+    )
+    p.add_argument(
+        "--bc-weight",
+        type=float,
+        default=d.bc_weight,
+        help="anchor the actor to the initial (--init-from) actor: weight of "
+        "mean((pi - pi_0)^2) in the actor loss, Q normalised as in TD3+BC (default: %(default)s)",
+    )
+    p.add_argument(
+        "--fresh-optimizers",
+        action="store_true",
+        help="with --init-from: new Adam optimizers instead of the zip's moment estimates",
+    )
     p.add_argument("--note", default=None, help="free text recorded in the policy card")
     p.add_argument("--tensorboard", default=None, help="tensorboard log directory")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -236,6 +267,11 @@ def config_from_args(args: argparse.Namespace, command: str | None = None) -> DD
         select_on=args.select_on,
         lqr_assist=args.lqr_assist,
         select_min_success=args.select_min_success,
+        prefill_steps=args.prefill_steps,
+        critic_warmup=args.critic_warmup,
+        policy_delay=args.policy_delay,
+        bc_weight=args.bc_weight,
+        fresh_optimizers=args.fresh_optimizers,
     )
 
 

@@ -54,8 +54,11 @@ __all__ = [
     "LQRAssist",
     "SwingUpEvalCallback",
     "UprightBonus",
+    "anchored_ddpg_class",
     "make_train_env",
+    "prefill_replay_buffer",
     "train_ddpg",
+    "warm_up_critic",
 ]
 
 
@@ -108,6 +111,26 @@ class DDPGConfig:
         lqr_assist: train with the chapter-4 LQR switch in the loop
             (:class:`LQRAssist`): the agent only has to bring the links into the LQR's
             entry region; use with ``select_on="lqr"``.
+        prefill_steps: before learning, fill the replay buffer with this many steps of
+            the (initial, e.g. ``init_from``) deterministic actor plus the exploration
+            noise, instead of starting from an empty buffer. For fine-tuning in a new
+            env: with SB3's random warm-up (``learning_starts``) and an empty buffer the
+            first updates fit the loaded critic to random-action data and the loaded
+            swing-up collapses (measured through the filter: 0/20 after 2.5k steps).
+            Use with ``learning_starts=0``. Default 0 (off).
+        critic_warmup: gradient steps on the critic alone (actor frozen, critic target
+            soft-updated) after the prefill and before learning, so the loaded critic
+            is re-fitted to the new env before it steers the actor. Default 0 (off).
+        policy_delay: critic updates per actor (and target) update (TD3-style delayed
+            policy updates; SB3's DDPG uses 1). Default 1.
+        bc_weight: anchor the actor to the initial actor (``init_from``) when
+            fine-tuning: the actor loss becomes ``-Q / mean|Q| + bc_weight *
+            mean((pi(s) - pi_0(s))^2)`` (the TD3+BC form, Fujimoto & Gu 2021, with
+            the frozen initial actor ``pi_0`` in place of the data's actions), see
+            :func:`anchored_ddpg_class`. 0 (default): SB3's plain DDPG update.
+        fresh_optimizers: with ``init_from``, start new Adam optimizers instead of the
+            moment estimates stored in the zip (they belong to the old run's gradients).
+            Default False.
     """
 
     env_id: str = "nmpc_gym/Pendubot-v0"
@@ -143,6 +166,11 @@ class DDPGConfig:
     eval_lqr: bool = True
     select_on: str = "alone"
     lqr_assist: bool = False
+    prefill_steps: int = 0
+    critic_warmup: int = 0
+    policy_delay: int = 1
+    bc_weight: float = 0.0
+    fresh_optimizers: bool = False
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -151,7 +179,14 @@ class DDPGConfig:
             raise ValueError(f"DDPGConfig.net must be positive layer sizes, got {self.net}")
         if self.noise < 0:
             raise ValueError(f"DDPGConfig.noise must be >= 0, got {self.noise}")
-        for name in ("eval_every", "eval_episodes", "final_episodes", "learning_starts"):
+        for name in (
+            "eval_every",
+            "eval_episodes",
+            "final_episodes",
+            "learning_starts",
+            "prefill_steps",
+            "critic_warmup",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"DDPGConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.select_on not in SELECT_ON:
@@ -162,6 +197,10 @@ class DDPGConfig:
             raise ValueError(f"DDPGConfig: select_on={self.select_on!r} needs eval_lqr=True")
         if self.train_freq < 1 or self.gradient_steps < 1:
             raise ValueError("DDPGConfig.train_freq and gradient_steps must be >= 1")
+        if self.bc_weight < 0:
+            raise ValueError(f"DDPGConfig.bc_weight must be >= 0, got {self.bc_weight}")
+        if self.policy_delay < 1:
+            raise ValueError(f"DDPGConfig.policy_delay must be >= 1, got {self.policy_delay}")
         self.net = [int(n) for n in self.net]
 
 
@@ -447,6 +486,131 @@ def _parent_record(init_from: str | None) -> dict[str, Any] | None:
     return None
 
 
+def prefill_replay_buffer(model: Any, n_steps: int, noise: float, seed: int = 0) -> None:
+    """Add ``n_steps`` transitions of ``model``'s deterministic actor plus Gaussian noise
+    (``noise``, normalised units) on ``model.env`` to its replay buffer.
+
+    Terminal observations and time-limit truncations are stored the way SB3 stores them.
+    """
+    env = model.env
+    rng = np.random.default_rng(seed)
+    obs = env.reset()
+    for _ in range(int(n_steps)):
+        act, _ = model.predict(obs, deterministic=True)
+        act = np.clip(act + noise * rng.standard_normal(act.shape), -1.0, 1.0).astype(np.float32)
+        new_obs, rew, dones, infos = env.step(act)
+        next_obs = np.array(new_obs, copy=True)
+        for i, done in enumerate(dones):
+            if done and infos[i].get("terminal_observation") is not None:
+                next_obs[i] = infos[i]["terminal_observation"]
+        model.replay_buffer.add(obs, next_obs, act, rew, dones, infos)
+        obs = new_obs
+
+
+def anchored_ddpg_class() -> type:
+    """SB3 ``DDPG`` whose actor update is anchored to a frozen copy of the initial actor.
+
+    ``model.set_anchor(w)`` freezes the current actor as ``pi_0``; from then on the actor
+    loss is ``-Q(s, pi(s)) / mean|Q| + w * mean((pi(s) - pi_0(s))^2)`` (normalising Q as
+    TD3+BC does, so ``w`` does not depend on the reward scale). The critic update is
+    SB3's. The anchor is not saved; the zip loads with plain ``DDPG.load``.
+    """
+    import copy
+
+    import torch as th
+    import torch.nn.functional as F
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.utils import polyak_update
+
+    class AnchoredDDPG(DDPG):
+        bc_weight: float = 0.0
+        _anchor: Any = None
+
+        def set_anchor(self, weight: float) -> None:
+            self.bc_weight = float(weight)
+            self._anchor = copy.deepcopy(self.actor).eval()
+            for q in self._anchor.parameters():
+                q.requires_grad_(False)
+
+        def _excluded_save_params(self) -> list[str]:
+            return [*super()._excluded_save_params(), "_anchor"]
+
+        def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+            if self._anchor is None:
+                return super().train(gradient_steps, batch_size)
+            self.policy.set_training_mode(True)
+            self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+            actor_losses, critic_losses = [], []
+            for _ in range(gradient_steps):
+                self._n_updates += 1
+                d = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+                discounts = d.discounts if d.discounts is not None else self.gamma
+                with th.no_grad():
+                    noise = d.actions.clone().data.normal_(0, self.target_policy_noise)
+                    noise = noise.clamp(-self.target_noise_clip, self.target_noise_clip)
+                    na = (self.actor_target(d.next_observations) + noise).clamp(-1, 1)
+                    nq = th.cat(self.critic_target(d.next_observations, na), dim=1)
+                    nq, _ = th.min(nq, dim=1, keepdim=True)
+                    target = d.rewards + (1 - d.dones) * discounts * nq
+                qs = self.critic(d.observations, d.actions)
+                critic_loss = sum(F.mse_loss(q, target) for q in qs)
+                critic_losses.append(float(critic_loss.item()))
+                self.critic.optimizer.zero_grad()
+                critic_loss.backward()
+                self.critic.optimizer.step()
+                if self._n_updates % self.policy_delay == 0:
+                    pi = self.actor(d.observations)
+                    q = self.critic.q1_forward(d.observations, pi)
+                    with th.no_grad():
+                        pi0 = self._anchor(d.observations)
+                        scale = q.abs().mean().clamp_min(1e-6)
+                    actor_loss = -q.mean() / scale + self.bc_weight * F.mse_loss(pi, pi0)
+                    actor_losses.append(float(actor_loss.item()))
+                    self.actor.optimizer.zero_grad()
+                    actor_loss.backward()
+                    self.actor.optimizer.step()
+                    polyak_update(
+                        self.critic.parameters(), self.critic_target.parameters(), self.tau
+                    )
+                    polyak_update(self.actor.parameters(), self.actor_target.parameters(), self.tau)
+                    polyak_update(
+                        self.critic_batch_norm_stats, self.critic_batch_norm_stats_target, 1.0
+                    )
+                    polyak_update(
+                        self.actor_batch_norm_stats, self.actor_batch_norm_stats_target, 1.0
+                    )
+            self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+            if actor_losses:
+                self.logger.record("train/actor_loss", np.mean(actor_losses))
+            self.logger.record("train/critic_loss", np.mean(critic_losses))
+            return None
+
+    return AnchoredDDPG
+
+
+def warm_up_critic(model: Any, n_steps: int, batch_size: int) -> None:
+    """``n_steps`` TD updates of ``model``'s critic alone (actor frozen), as SB3's TD3/DDPG
+    ``train`` does them, with the critic target soft-updated every step."""
+    import torch as th
+    import torch.nn.functional as F
+    from stable_baselines3.common.utils import polyak_update
+
+    model.policy.set_training_mode(True)
+    for _ in range(int(n_steps)):
+        d = model.replay_buffer.sample(batch_size, env=model._vec_normalize_env)
+        with th.no_grad():
+            na = model.actor_target(d.next_observations).clamp(-1, 1)
+            nq = th.cat(model.critic_target(d.next_observations, na), dim=1)
+            nq, _ = th.min(nq, dim=1, keepdim=True)
+            target = d.rewards + (1 - d.dones) * model.gamma * nq
+        loss = sum(F.mse_loss(q, target) for q in model.critic(d.observations, d.actions))
+        model.critic.optimizer.zero_grad()
+        loss.backward()
+        model.critic.optimizer.step()
+        polyak_update(model.critic.parameters(), model.critic_target.parameters(), model.tau)
+    model.policy.set_training_mode(False)
+
+
 def _versions() -> dict[str, str]:
     import stable_baselines3
     import torch
@@ -504,7 +668,8 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
     env.reset(seed=config.seed)
     env.action_space.seed(config.seed)
     n_act = int(np.prod(env.action_space.shape))
-    model = DDPG(
+    algo = anchored_ddpg_class() if config.bc_weight > 0 else DDPG
+    model = algo(
         "MlpPolicy",
         env,
         learning_rate=config.learning_rate,
@@ -524,6 +689,18 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
     )
     if config.init_from is not None:
         model.set_parameters(config.init_from, exact_match=False, device="cpu")
+    if config.fresh_optimizers:
+        for part in (model.actor, model.critic):
+            part.optimizer = model.policy.optimizer_class(
+                part.parameters(), lr=model.lr_schedule(1.0), **model.policy.optimizer_kwargs
+            )
+    model.policy_delay = int(config.policy_delay)
+    if config.bc_weight > 0:
+        model.set_anchor(config.bc_weight)
+    if config.prefill_steps > 0:
+        prefill_replay_buffer(model, config.prefill_steps, config.noise, config.seed)
+    if config.critic_warmup > 0:
+        warm_up_critic(model, config.critic_warmup, config.batch_size)
     cb = SwingUpEvalCallback(config, out, t0)
     model.learn(total_timesteps=config.steps, callback=cb, progress_bar=False)
     train_time = time.perf_counter() - t0
