@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
@@ -37,7 +38,7 @@ __all__ = ["ModelEnv"]
 _isfinite = math.isfinite
 
 
-class ModelEnv(gym.Env):
+class ModelEnv(gym.Env, ABC):
     """Base class: a Gymnasium environment simulating a :class:`~nmpc_gym.models.Model`.
 
     Subclasses define the observation (:meth:`_get_obs`), the reward and termination
@@ -275,22 +276,25 @@ class ModelEnv(gym.Env):
             self._renderer = None
 
     # ---------------------------------------------------------------- hooks
-    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+        """The raw initial state when ``reset`` gets no ``options["state"]``."""
 
     def _on_reset(self, options: dict[str, Any]) -> None:
         """Hook for scenario state (references, obstacles) after the state is set."""
 
-    def _get_obs(self) -> np.ndarray:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _get_obs(self) -> np.ndarray:
+        """The observation of the current (measured) state."""
 
+    @abstractmethod
     def _reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
-        raise NotImplementedError  # pragma: no cover
+        """``(reward, terminated)`` of the transition ``x_prev --u--> x``."""
 
     def _extra_info(self) -> dict[str, Any]:
         return {}
 
     def _render_frame(self) -> np.ndarray:  # pragma: no cover
-        raise NotImplementedError(f"{type(self).__name__} does not implement rendering")
+        raise gym.error.Error(f"{type(self).__name__} does not implement rendering")

@@ -19,6 +19,7 @@ False
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
@@ -345,25 +346,28 @@ class QuadrotorEnv(ModelEnv):
         }
 
     # ---------------------------------------------------------------- model-specific
+    @abstractmethod
     def _compose_state(
         self, pos: np.ndarray, angles: np.ndarray, vel: np.ndarray, rates: np.ndarray
-    ) -> np.ndarray:  # pragma: no cover - abstract
-        raise NotImplementedError
+    ) -> np.ndarray:
+        """The raw state from position, attitude angles, body velocity and rates."""
 
-    def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:
+        """The observation of raw state ``x`` with position error ``pos_err``."""
 
-    def _up_z(self, x: np.ndarray) -> float:  # pragma: no cover
+    @abstractmethod
+    def _up_z(self, x: np.ndarray) -> float:
         """Vertical component of the body z-axis (cosine of the tilt)."""
-        raise NotImplementedError
 
-    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:  # pragma: no cover
+    @abstractmethod
+    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
         """Rotation matrix body -> inertial of state ``x`` (default: current state)."""
-        raise NotImplementedError
 
     @staticmethod
-    def _max_stable_step(model: Model) -> float:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _max_stable_step(model: Model) -> float:
+        """Largest stable ERK4 sub-step [s] for ``model``."""
 
     # ---------------------------------------------------------------- rendering
     #: Frame size [px] of ``render()``: two square panels side by side.

@@ -18,6 +18,7 @@ Nothing downstream (environments, NMPC, LQR, rollouts) writes the equations agai
 from __future__ import annotations
 
 import dataclasses
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from functools import cached_property
 from typing import Any, ClassVar
@@ -55,7 +56,7 @@ def erk4(f: ca.Function, x: ca.SX, u: ca.SX, dt: float | ca.SX, steps: int = 1) 
     return x
 
 
-class Model:
+class Model(ABC):
     """Base class of a robot model with symbolic CasADi dynamics.
 
     Subclasses set the class attributes and implement :meth:`_build`, returning the
@@ -106,18 +107,19 @@ class Model:
         self._sim_cache: dict[tuple[float, int], BufferedFunction] = {}
 
     # -- to be provided by each robot ------------------------------------------------
-    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:
+        """The continuous dynamics ``xdot`` as an SX expression of ``x`` and ``u``."""
 
     @property
+    @abstractmethod
     def u_min(self) -> np.ndarray:
         """Lower actuator limit (numpy copy)."""
-        raise NotImplementedError
 
     @property
+    @abstractmethod
     def u_max(self) -> np.ndarray:
         """Upper actuator limit (numpy copy)."""
-        raise NotImplementedError
 
     # -- derived -----------------------------------------------------------------------
     def discretize(self, dt: float, steps: int = 1) -> ca.Function:

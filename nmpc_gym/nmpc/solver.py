@@ -682,20 +682,9 @@ class RTISolver:
             self._cond_ready = True
         if not self._finite:
             return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
-        nv = self._Hqp.shape[0]
-        lo, hi, f = self._lo, self._hi, self._fqp
-        lo[:nU] = lbdu
-        hi[:nU] = ubdu
-        np.matmul(cc.Hux, dx0, out=self._tmp_u)
-        np.add(cc.gu, self._tmp_u, out=f[:nU])
-        off = self._tmp_r
-        np.matmul(cc.Gx, dx0, out=off)
-        off += cc.gc
-        np.subtract(self._lgA, off, out=lo[nv:])
-        np.subtract(self._ugA, off, out=hi[nv:])
-        t1 = time.perf_counter()
-        out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
-        tqp = (time.perf_counter() - t1) * 1e6
+        self._lo[:nU] = lbdu
+        self._hi[:nU] = ubdu
+        out, tqp = self._solve_condensed(cc.Hux, cc.gu, cc.Gx, cc.gc, dx0)
         if out.status != "success" or out.v is None:
             return _map_status(out.status), None, None, out.iters, tqp
         self._dub[:] = out.v[:nU]
@@ -704,6 +693,27 @@ class RTISolver:
         if not (_finite(dx) and _finite(dv)):
             return RTIStatus.QP_FAILED, None, None, out.iters, tqp
         return RTIStatus.SUCCESS, dx, dv, out.iters, tqp
+
+    def _solve_condensed(
+        self, Hux: np.ndarray, gu: np.ndarray, Gx: np.ndarray, gc: np.ndarray, dx0: np.ndarray
+    ) -> tuple[QPOutput, float]:
+        """Embed ``dx0`` in the condensed QP (gradient, row bounds) and solve it.
+
+        The input bounds ``lo[:nU], hi[:nU]`` are set by the caller. Returns the
+        backend's output and the QP time in microseconds.
+        """
+        nU, nv = self._nU, self._Hqp.shape[0]
+        lo, hi, f = self._lo, self._hi, self._fqp
+        np.matmul(Hux, dx0, out=self._tmp_u)
+        np.add(gu, self._tmp_u, out=f[:nU])
+        off = self._tmp_r
+        np.matmul(Gx, dx0, out=off)
+        off += gc
+        np.subtract(self._lgA, off, out=lo[nv:])
+        np.subtract(self._ugA, off, out=hi[nv:])
+        t1 = time.perf_counter()
+        out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
+        return out, (time.perf_counter() - t1) * 1e6
 
     def _qp_step(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
         if self._cc is not None:
@@ -714,20 +724,9 @@ class RTISolver:
         dx0 = x0 - self._X[:, 0]
         if self.condensed:
             c = self._c
-            nv = self._Hqp.shape[0]
-            lo, hi, f = self._lo, self._hi, self._fqp
-            np.subtract(self._lbu_flat, self._U_flat, out=lo[:nU])
-            np.subtract(self._ubu_flat, self._U_flat, out=hi[:nU])
-            np.matmul(c["Hux"], dx0, out=self._tmp_u)
-            np.add(c["gu"], self._tmp_u, out=f[:nU])
-            off = self._tmp_r
-            np.matmul(self._GxA, dx0, out=off)
-            off += self._gcA
-            np.subtract(self._lgA, off, out=lo[nv:])
-            np.subtract(self._ugA, off, out=hi[nv:])
-            t1 = time.perf_counter()
-            out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
-            tqp = (time.perf_counter() - t1) * 1e6
+            np.subtract(self._lbu_flat, self._U_flat, out=self._lo[:nU])
+            np.subtract(self._ubu_flat, self._U_flat, out=self._hi[:nU])
+            out, tqp = self._solve_condensed(c["Hux"], c["gu"], self._GxA, self._gcA, dx0)
             if out.status != "success" or out.v is None:
                 return _map_status(out.status), None, None, out.iters, tqp
             zt = self._zt
