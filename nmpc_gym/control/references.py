@@ -20,13 +20,11 @@ Builders:
 from __future__ import annotations
 
 import csv
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
 from nmpc_gym.models.quadrotor import Crazyflie
@@ -285,12 +283,10 @@ def optimize_trajectory(
 ) -> TrajoptResult:
     """Solve the multiple-shooting NLP (5.1)/(6.7) of ``ocp`` to convergence with IPOPT.
 
-    The same problem as :func:`nmpc_gym.nmpc.solve_ocp_ipopt` (same ERK4 map
-    :meth:`OCP.discrete_dynamics`, same LS cost and input bounds), built with
-    ``Function.map`` over the shooting nodes so that long horizons (N = 400) build
-    in well under a second instead of tens of seconds. Supports the OCPs of
-    chapters 5 and 6 without soft constraints (``ocp.nbx == ocp.nh == 0``); use
-    ``solve_ocp_ipopt`` for anything else.
+    A thin wrapper of :func:`nmpc_gym.nmpc.solve_ocp_ipopt` (the same NLP, same ERK4 map,
+    built with ``map`` over the shooting nodes: N = 400 builds in well under a second)
+    that returns the optimum as a :class:`Trajectory` with a time base, ready to save
+    or to hand to an env or controller as a reference.
 
     Args:
         ocp: the problem (references ``ocp.yref``, ``ocp.yref_e``, parameters ``ocp.p``).
@@ -300,61 +296,16 @@ def optimize_trajectory(
         ipopt_options: further IPOPT options (without the ``ipopt.`` prefix).
         name: label of the returned :class:`Trajectory`.
     """
-    if ocp.nbx or ocp.nh or ocp.nh_e:
-        raise ValueError(
-            "optimize_trajectory: state bounds / path constraints are not supported; "
-            "use nmpc_gym.nmpc.solve_ocp_ipopt"
+    from nmpc_gym.nmpc.trajopt import solve_ocp_ipopt
+
+    try:
+        res = solve_ocp_ipopt(
+            ocp, x0, X0, U0, tol=tol, max_iter=max_iter, ipopt_options=ipopt_options
         )
-    N, nx, nu = ocp.N, ocp.nx, ocp.nu
-    x0 = np.asarray(x0, dtype=float).reshape(-1)
-    if x0.size != nx or not np.all(np.isfinite(x0)):
-        raise ValueError(f"optimize_trajectory: x0 must be {nx} finite numbers")
-    t0 = time.perf_counter()
-    F = ocp.discrete_dynamics()
-    yf = ca.Function("y", [ocp.x, ocp.u, ocp.pp], [ocp.y_expr])
-    yfe = ca.Function("y_e", [ocp.x, ocp.pp], [ocp.y_expr_e])
-    # one stage: defect-free next state and weighted residual, mapped over N nodes
-    r = yf(ocp.x, ocp.u, ocp.pp) - (yref := ca.SX.sym("yref", ocp.ny))
-    stage = ca.Function(
-        "stage",
-        [ocp.x, ocp.u, ocp.pp, yref, dts := ca.SX.sym("dt")],
-        [F(ocp.x, ocp.u, ocp.pp, dts), 0.5 * ca.dot(r, ca.DM(ocp.W) @ r)],
-    )
-    smap = stage.map(N)
-    X = ca.MX.sym("X", nx, N + 1)
-    U = ca.MX.sym("U", nu, N)
-    Xn, Js = smap(X[:, :N], U, ca.DM(ocp.p[:N].T), ca.DM(ocp.yref.T), ca.DM(ocp.dt).T)
-    re = yfe(X[:, N], ca.DM(ocp.p[N])) - ca.DM(ocp.yref_e)
-    J = ca.sum2(Js) + 0.5 * ca.dot(re, ca.DM(ocp.W_e) @ re)
-    g = ca.vertcat(ca.vec(X[:, 0] - x0), ca.vec(X[:, 1:] - Xn))
-    w = ca.vertcat(ca.vec(X), ca.vec(U))
-    opts = {
-        "ipopt.tol": tol,
-        "ipopt.max_iter": max_iter,
-        "ipopt.print_level": 0,
-        "ipopt.sb": "yes",
-        "print_time": False,
-    }
-    # No ``expand``: expanding the mapped MX graph to SX and building the exact
-    # Hessian takes ~13 s at N = 400; the mapped MX evaluation solves in ~2 s.
-    opts.update({"ipopt." + k: v for k, v in (ipopt_options or {}).items()})
-    solver = ca.nlpsol("trajopt_" + ocp.name, "ipopt", {"x": w, "f": J, "g": g}, opts)
-    t_build = time.perf_counter() - t0
-    if X0 is None:
-        X0 = np.tile(x0, (N + 1, 1))
-    if U0 is None:
-        u_ref = ocp.yref[0, nx:] if ocp.cost_y_expr is None else np.zeros(nu)
-        U0 = np.tile(np.clip(u_ref, ocp.lbu, ocp.ubu), (N, 1))
-    w0 = np.concatenate([np.asarray(X0, float).reshape(-1), np.asarray(U0, float).reshape(-1)])
-    lbw = np.concatenate([np.full(nx * (N + 1), -np.inf), np.tile(ocp.lbu, N)])
-    ubw = np.concatenate([np.full(nx * (N + 1), np.inf), np.tile(ocp.ubu, N)])
-    t1 = time.perf_counter()
-    sol = solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
-    t_solve = time.perf_counter() - t1
-    stats = solver.stats()
-    wopt = np.asarray(sol["x"]).reshape(-1)
-    x = wopt[: nx * (N + 1)].reshape(N + 1, nx)
-    u = wopt[nx * (N + 1) :].reshape(N, nu)
+    except ValueError as exc:
+        raise ValueError(f"optimize_trajectory: {exc}") from exc
+    x, u = res.x, res.u
+    N, nx = ocp.N, ocp.nx
     t = np.concatenate([[0.0], np.cumsum(ocp.dt)])
     traj = Trajectory(
         t,
@@ -363,22 +314,14 @@ def optimize_trajectory(
         np.vstack([u, u[-1:]]),
         name,
         meta={
-            "status": str(stats.get("return_status")),
-            "cost": float(sol["f"]),
-            "iterations": int(stats.get("iter_count", -1)),
-            "solve_time_s": t_solve,
+            "status": res.status,
+            "cost": res.cost,
+            "iterations": res.iterations,
+            "solve_time_s": res.time,
         },
     )
     return TrajoptResult(
-        traj,
-        x,
-        u,
-        float(sol["f"]),
-        str(stats.get("return_status")),
-        bool(stats.get("success")),
-        int(stats.get("iter_count", -1)),
-        t_build,
-        t_solve,
+        traj, x, u, res.cost, res.status, res.success, res.iterations, res.build_time, res.time
     )
 
 
