@@ -213,6 +213,10 @@ class RTISolver:
         self._v = out["v"].reshape(ng, N, order="F").T
         self._He, self._ge = out["H_e"].reshape(nx, nx, order="F"), out["g_e"]
         self._Ce, self._ve = out["C_e"].reshape(ng_e, nx, order="F"), out["v_e"].reshape(ng_e)
+        #: views of the linearisation in the order the condensers and QP backends take it
+        self._blocks = (
+            self._M, self._H, self._g, self._C, self._v, self._He, self._ge, self._Ce, self._ve
+        )  # fmt: skip
         self._cost, self._cost_e = out["cost"], out["cost_e"]
         self._cond_out = {k: out[k] for k in CONDENSED_OUTPUTS} if condenser is not None else None
         if self._cond_out is not None:
@@ -527,17 +531,7 @@ class RTISolver:
                 self._cond_ready = True
         elif self.condensed:
             if self._np_condenser is not None:
-                c = self._np_condenser(
-                    self._M,
-                    self._H,
-                    self._g,
-                    self._C,
-                    self._v,
-                    self._He,
-                    self._ge,
-                    self._Ce,
-                    self._ve,
-                )
+                c = self._np_condenser(*self._blocks)
             else:
                 c = self._cond_out
             self._c = c
@@ -743,15 +737,7 @@ class RTISolver:
             ubdu = self.ubu - self._U.T
             t1 = time.perf_counter()
             out = self._backend.solve(
-                self._M,
-                self._H,
-                self._g,
-                self._C,
-                self._v,
-                self._He,
-                self._ge,
-                self._Ce,
-                self._ve,
+                *self._blocks,
                 dx0,
                 lbdu,
                 ubdu,
