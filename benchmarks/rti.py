@@ -25,7 +25,9 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from nmpc_gym.models import Crazyflie, Pendubot  # noqa: E402
-from nmpc_gym.nmpc import RTISolver, crazyflie_ocp, pendubot_ocp, solve_ocp_ipopt  # noqa: E402
+from nmpc_gym.nmpc import RTISolver, solve_ocp_ipopt  # noqa: E402
+from nmpc_gym.presets.crazyflie import crazyflie_ocp  # noqa: E402
+from nmpc_gym.presets.pendubot import pendubot_ocp  # noqa: E402
 from nmpc_gym.nmpc.condensing import sx_condensing_ops  # noqa: E402
 from nmpc_gym.nmpc.solver import SX_CONDENSING_LIMIT  # noqa: E402
 

@@ -24,7 +24,7 @@ if (
     for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         _os.environ.setdefault(_var, "1")
 
-from nmpc_gym.envs.registration import register_envs as _register_envs
+from nmpc_gym._registration import register_envs as _register_envs
 
 __version__ = "0.1.0"
 __all__ = ["__version__"]

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from nmpc_gym.models import Crazyflie, Pendubot
-from nmpc_gym.nmpc import OCP, RTISolver, RTIStatus, crazyflie_ocp, pendubot_ocp, solve_ocp_ipopt
+from nmpc_gym.nmpc import OCP, RTISolver, RTIStatus, solve_ocp_ipopt
+from nmpc_gym.presets.crazyflie import crazyflie_ocp
+from nmpc_gym.presets.pendubot import pendubot_ocp
 from nmpc_gym.nmpc.condensing import NumpyCondenser, condense_sx
 
 BACKENDS = ["daqp_condensed", "osqp_condensed", "osqp_sparse"]

@@ -11,7 +11,7 @@ import gymnasium as gym
 import pytest
 
 import nmpc_gym
-from nmpc_gym.envs.registration import ENV_IDS, register_envs
+from nmpc_gym._registration import ENV_IDS, register_envs
 
 ROOT = Path(__file__).resolve().parent.parent
 

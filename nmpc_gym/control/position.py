@@ -16,7 +16,8 @@ import numpy as np
 
 from nmpc_gym.control.references import Trajectory
 from nmpc_gym.models.quadrotor import Crazyflie
-from nmpc_gym.nmpc import OCP, RTISolver, crazyflie_ocp
+from nmpc_gym.nmpc import OCP, RTISolver
+from nmpc_gym.presets.crazyflie import crazyflie_ocp
 from nmpc_gym.nmpc.solver import RTIResult
 from nmpc_gym.policies.lqr import LQR, quaternion_state_map
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from nmpc_gym.models.quadrotor import Crazyflie
 from nmpc_gym.nmpc.ocp import OCP
-from nmpc_gym.nmpc.problems import crazyflie_weights
+from nmpc_gym.presets.crazyflie import crazyflie_weights
 
 __all__ = [
     "Trajectory",
@@ -360,7 +360,7 @@ def smooth_step(
     ``weights=(W, W_N)`` is given. ``hold`` seconds of hover at ``target`` are
     appended to the returned trajectory (the thesis holds the last point).
     """
-    from nmpc_gym.nmpc.problems import crazyflie_ocp
+    from nmpc_gym.presets.crazyflie import crazyflie_ocp
 
     model = Crazyflie() if model is None else model
     W, W_N = smooth_step_weights() if weights is None else weights

@@ -32,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym.models.base import Model
+from nmpc_gym.protocols import ObservationMap
 
 __all__ = ["ModelEnv"]
 
@@ -61,6 +62,10 @@ class ModelEnv(gym.Env, ABC):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
+    #: Raw state -> observation (:class:`~nmpc_gym.protocols.ObservationMap`), if the
+    #: observation is a function of the raw state alone; policies trained on the env
+    #: are rolled out on the model through it.
+    observation_map: ObservationMap | None = None
 
     def __init__(
         self,

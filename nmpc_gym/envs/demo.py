@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.envs.registration import ENV_IDS
+from nmpc_gym._registration import ENV_IDS
 
 __all__ = ["main"]
 

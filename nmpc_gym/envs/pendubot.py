@@ -9,24 +9,12 @@ import numpy as np
 from gymnasium import spaces
 
 from nmpc_gym.envs.base import ModelEnv
-from nmpc_gym.models.pendubot import Pendubot, PendubotParams
+from nmpc_gym.models.base import wrap_angle
+from nmpc_gym.models.pendubot import Pendubot, PendubotObservation, PendubotParams
 
-__all__ = ["PendubotEnv", "wrap_angle"]
+__all__ = ["PendubotEnv"]
 
 _cos = math.cos
-_sin = math.sin
-_TWO_PI = 2.0 * math.pi
-
-
-def _wrap(a: float) -> float:
-    """``wrap_angle`` for one Python float (hot path)."""
-    return (a + math.pi) % _TWO_PI - math.pi
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to ``[-pi, pi)``."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
 
 class PendubotEnv(ModelEnv):
     """Swing the Pendubot up from down-down and balance it at up-up.
@@ -75,11 +63,13 @@ class PendubotEnv(ModelEnv):
 
     * ``dt``: control period [s] (thesis: 2 ms; 20 ms is easier for RL);
     * ``substeps``: ERK4 sub-steps per period (default keeps the 2 ms thesis step);
-    * ``u_max``: actuator torque limit [N m];
-    * ``dq_max``: reported joint-velocity limits [rad/s], default (7.8, 5);
+    * ``u_max``: actuator torque limit [N m] (shorthand for ``params.u_max``, 0.4);
+    * ``dq_max``: reported joint-velocity limits [rad/s] (shorthand for
+      ``params.dq_max``, (7.8, 5)); a safety filter over the env enforces these;
     * ``velocity_penalty``, ``torque_penalty``, ``limit_penalty``: reward weights;
     * ``init_noise``: half-width of the initial-state noise;
-    * ``params``: :class:`PendubotParams` of the nominal model;
+    * ``params``: :class:`PendubotParams` of the nominal model, or a plain mapping of its
+      fields (JSON-friendly);
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
       measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`);
     * ``render_mode``: ``"rgb_array"`` (500x500x3 ``uint8`` frames: both links, the
@@ -106,43 +96,50 @@ class PendubotEnv(ModelEnv):
         self,
         dt: float = 0.02,
         substeps: int = 10,
-        u_max: float = 0.4,
-        dq_max: tuple[float, float] = (7.8, 5.0),
+        u_max: float | None = None,
+        dq_max: tuple[float, float] | None = None,
         velocity_penalty: float = 1e-3,
         torque_penalty: float = 1e-2,
         limit_penalty: float = 0.0,
         init_noise: float = 0.05,
-        params: PendubotParams | None = None,
-        plant_params: PendubotParams | None = None,
+        params: PendubotParams | dict[str, Any] | None = None,
+        plant_params: PendubotParams | dict[str, Any] | None = None,
         randomize: dict[str, float] | None = None,
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
     ) -> None:
-        params = params if params is not None else PendubotParams()
-        if u_max != params.u_max:
-            params = PendubotParams(**{**params.__dict__, "u_max": float(u_max)})
-        model = Pendubot(params)
-        if plant_params is not None and plant_params.u_max != params.u_max:
-            plant_params = PendubotParams(**{**plant_params.__dict__, "u_max": params.u_max})
-        super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
-        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
-        self.dq_max = np.asarray(dq_max, dtype=np.float64).reshape(2)
-        if np.any(self.dq_max <= 0):
-            raise ValueError(f"PendubotEnv: dq_max must be positive, got {dq_max}")
         for name, w in (("velocity_penalty", velocity_penalty), ("torque_penalty", torque_penalty),
                         ("limit_penalty", limit_penalty), ("init_noise", init_noise)):  # fmt: skip
             if not np.isfinite(w) or w < 0:
-                raise ValueError(f"PendubotEnv: {name} must be >= 0, got {w}")
+                raise ValueError(f"PendubotEnv: {name} must be >= 0 and finite, got {w}")
+        # The limits are model parameters; u_max / dq_max here are shorthands for them.
+        params = Pendubot.make_params(params, u_max=u_max, dq_max=dq_max)
+        model = Pendubot(params)
+        if plant_params is not None:
+            # the actuator and the reported limits are the env's, whatever the plant's masses
+            plant_params = Pendubot.make_params(
+                plant_params, u_max=params.u_max, dq_max=params.dq_max
+            )
+        super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
+        self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         self.velocity_penalty = float(velocity_penalty)
         self.torque_penalty = float(torque_penalty)
         self.limit_penalty = float(limit_penalty)
         self.init_noise = float(init_noise)
         self._u_max = float(params.u_max)
-        self._dq_max_1, self._dq_max_2 = self.dq_max.tolist()
+        self._dq_max_1, self._dq_max_2 = params.dq_max
         um = float(params.u_max)
         self.action_space = spaces.Box(-um, um, shape=(1,), dtype=np.float32)
+        #: raw state -> observation; policies roll out through the same map
+        self.observation_map = PendubotObservation(self.VEL_OBS_MAX)
+        self._obs_buf = np.empty(self.observation_map.size)
         high = np.array([1, 1, 1, 1, self.VEL_OBS_MAX, self.VEL_OBS_MAX], dtype=np.float32)
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+
+    @property
+    def dq_max(self) -> np.ndarray:
+        """The joint-velocity limits [rad/s] (``model.params.dq_max``, a copy)."""
+        return np.array(self.model.params.dq_max)
 
     def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
@@ -155,16 +152,8 @@ class PendubotEnv(ModelEnv):
             )
 
     def _get_obs(self) -> np.ndarray:
-        q1, q2, dq1, dq2 = self._measured_state().tolist()
-        vm = self.VEL_OBS_MAX
-        return np.array(
-            [
-                _cos(q1), _sin(q1), _cos(q2), _sin(q2),
-                -vm if dq1 < -vm else (vm if dq1 > vm else dq1),
-                -vm if dq2 < -vm else (vm if dq2 > vm else dq2),
-            ],
-            dtype=np.float32,
-        )  # fmt: skip
+        self.observation_map.into(self._measured_state(), self._obs_buf)
+        return self._obs_buf.astype(np.float32)
 
     def _reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
@@ -190,7 +179,7 @@ class PendubotEnv(ModelEnv):
             "dq_max": self.dq_max.copy(),
             "velocity_violation": np.array([e1, e2]),
             "velocity_limit_exceeded": e1 > 0 or e2 > 0,
-            "upright": abs(_wrap(q1)) < 0.1 and abs(_wrap(q2)) < 0.1,
+            "upright": abs(wrap_angle(q1)) < 0.1 and abs(wrap_angle(q2)) < 0.1,
         }
 
     @staticmethod

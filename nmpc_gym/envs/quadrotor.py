@@ -95,6 +95,9 @@ class QuadrotorEnv(ModelEnv):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 67}
+    #: Control period [s]: the thesis' sampling time of chapters 5-7 (15 ms). The one
+    #: source of that period; controllers and experiments read it from the env.
+    DEFAULT_DT: ClassVar[float] = 0.015
     DEFAULT_SUBSTEPS: ClassVar[int] = 3
     DEFAULT_MAX_TILT: ClassVar[float] = math.pi / 2
     #: Body rates are divided by this [rad/s] in the observation.
@@ -109,7 +112,7 @@ class QuadrotorEnv(ModelEnv):
     def __init__(
         self,
         model: Model,
-        dt: float = 0.015,
+        dt: float | None = None,
         substeps: int | None = None,
         reference: Reference | None = (1.0, -1.0, 1.0),
         reference_dt: float | None = None,
@@ -127,6 +130,7 @@ class QuadrotorEnv(ModelEnv):
     ) -> None:
         name = type(self).__name__
         substeps = self.DEFAULT_SUBSTEPS if substeps is None else substeps
+        dt = self.DEFAULT_DT if dt is None else dt
         super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         arena_arr = np.asarray(arena, dtype=np.float64)

@@ -7,8 +7,8 @@
 
 from __future__ import annotations
 
-from nmpc_gym.models.base import Model, erk4
-from nmpc_gym.models.pendubot import Pendubot, PendubotParams
+from nmpc_gym.models.base import Model, StateLimits, erk4, wrap_angle
+from nmpc_gym.models.pendubot import Pendubot, PendubotObservation, PendubotParams
 from nmpc_gym.models.quadrotor import (
     Crazyflie,
     CrazyflieParams,
@@ -25,8 +25,11 @@ __all__ = [
     "MikroKopterParams",
     "Model",
     "Pendubot",
+    "PendubotObservation",
     "PendubotParams",
+    "StateLimits",
     "erk4",
     "euler_to_quat",
     "quat_to_euler",
+    "wrap_angle",
 ]

@@ -18,8 +18,9 @@ Nothing downstream (environments, NMPC, LQR, rollouts) writes the equations agai
 from __future__ import annotations
 
 import dataclasses
+import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from functools import cached_property
 from typing import Any, ClassVar
 
@@ -28,7 +29,51 @@ import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
 
-__all__ = ["Model", "erk4"]
+__all__ = ["Model", "StateLimits", "erk4", "wrap_angle"]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles to ``[-pi, pi)`` (floats stay floats; arrays are wrapped elementwise)."""
+    if isinstance(a, float | int):
+        return (a + math.pi) % _TWO_PI - math.pi
+    return (np.asarray(a, dtype=float) + np.pi) % _TWO_PI - np.pi
+
+
+@dataclasses.dataclass(frozen=True)
+class StateLimits:
+    """Operational state limits of a robot: ``lb <= x[idx] <= ub``.
+
+    Not enforced by the dynamics (an env only reports them); controllers and safety
+    filters enforce them, usually as soft constraints.
+
+    Attributes:
+        idx: indices of the bounded state components.
+        lb, ub: the bounds, one per index (``-inf`` / ``inf`` for one-sided bounds).
+    """
+
+    idx: tuple[int, ...] = ()
+    lb: tuple[float, ...] = ()
+    ub: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not (len(self.idx) == len(self.lb) == len(self.ub)):
+            raise ValueError(
+                f"StateLimits: idx, lb and ub need equal lengths, got "
+                f"{len(self.idx)}, {len(self.lb)}, {len(self.ub)}"
+            )
+        for lo, hi in zip(self.lb, self.ub, strict=True):
+            if math.isnan(lo) or math.isnan(hi) or lo > hi:
+                raise ValueError(f"StateLimits: need lb <= ub, got lb={self.lb}, ub={self.ub}")
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    def violation(self, x: np.ndarray) -> np.ndarray:
+        """``max(lb - x[idx], x[idx] - ub, 0)`` per bounded component (shape of ``x[..., idx]``)."""
+        z = np.asarray(x, dtype=float)[..., list(self.idx)]
+        return np.maximum(np.maximum(np.asarray(self.lb) - z, z - np.asarray(self.ub)), 0.0)
 
 
 def erk4(f: ca.Function, x: ca.SX, u: ca.SX, dt: float | ca.SX, steps: int = 1) -> ca.SX:
@@ -81,22 +126,7 @@ class Model(ABC):
     params_cls: ClassVar[type]
 
     def __init__(self, params: Any = None, **overrides: Any) -> None:
-        if params is None:
-            params = self.params_cls()
-        if not isinstance(params, self.params_cls):
-            raise TypeError(
-                f"{type(self).__name__}: params must be a {self.params_cls.__name__}, "
-                f"got {type(params).__name__}"
-            )
-        if overrides:
-            names = {f.name for f in dataclasses.fields(params)}
-            unknown = sorted(set(overrides) - names)
-            if unknown:
-                raise ValueError(
-                    f"{type(self).__name__}: unknown parameter(s) {unknown}; known: {sorted(names)}"
-                )
-            params = dataclasses.replace(params, **overrides)
-        self.params = params
+        self.params = self.make_params(params, **overrides)
         self.x = ca.SX.sym("x", self.nx)
         self.u = ca.SX.sym("u", self.nu)
         self.f_expl_expr = self._build(self.x, self.u)
@@ -105,6 +135,34 @@ class Model(ABC):
         )
         self._F_cache: dict[tuple[float, int], ca.Function] = {}
         self._sim_cache: dict[tuple[float, int], BufferedFunction] = {}
+
+    @classmethod
+    def make_params(cls, params: Any = None, **overrides: Any) -> Any:
+        """The robot's parameter dataclass from ``None`` (defaults), an instance or a plain
+        mapping (e.g. parsed JSON), with ``overrides`` applied (``None`` values are ignored).
+
+        Raises:
+            TypeError: if ``params`` is of another type.
+            ValueError: for unknown parameter names or invalid values.
+        """
+        where = cls.__name__
+        names = {f.name for f in dataclasses.fields(cls.params_cls)}
+        if isinstance(params, Mapping):
+            params = {**params}
+            overrides = {**params, **{k: v for k, v in overrides.items() if v is not None}}
+            params = None
+        if params is None:
+            params = cls.params_cls()
+        if not isinstance(params, cls.params_cls):
+            raise TypeError(
+                f"{where}: params must be a {cls.params_cls.__name__} or a mapping of its "
+                f"fields, got {type(params).__name__}"
+            )
+        overrides = {k: v for k, v in overrides.items() if v is not None}
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise ValueError(f"{where}: unknown parameter(s) {unknown}; known: {sorted(names)}")
+        return dataclasses.replace(params, **overrides) if overrides else params
 
     # -- to be provided by each robot ------------------------------------------------
     @abstractmethod
@@ -120,6 +178,20 @@ class Model(ABC):
     @abstractmethod
     def u_max(self) -> np.ndarray:
         """Upper actuator limit (numpy copy)."""
+
+    @property
+    def state_limits(self) -> StateLimits:
+        """Operational state limits from the parameters (none by default)."""
+        return StateLimits()
+
+    @abstractmethod
+    def equilibrium(self) -> tuple[np.ndarray, np.ndarray]:
+        """The robot's default operating point ``(x_eq, u_eq)``, an equilibrium of ``f``.
+
+        Called without arguments by generic code (LQR, predictors, demos); robots may
+        accept optional arguments (``Pendubot.equilibrium("down-down")``,
+        ``Crazyflie.equilibrium(position)``).
+        """
 
     # -- derived -----------------------------------------------------------------------
     def discretize(self, dt: float, steps: int = 1) -> ca.Function:

@@ -8,15 +8,18 @@ State ``x = (q1, q2, dq1, dq2)``: ``q1`` is the shoulder angle measured from the
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model
+from nmpc_gym.models.base import Model, StateLimits
 
-__all__ = ["Pendubot", "PendubotParams"]
+__all__ = ["Pendubot", "PendubotObservation", "PendubotParams"]
 
 
 @dataclass(frozen=True)
@@ -40,6 +43,9 @@ class PendubotParams:
         fc_eps: velocity scale of the Coulomb smoothing [rad/s].
         u_max: actuator torque limit [N m]; the input set is ``|u| <= u_max``
             (chapter 4: 0.4 N m).
+        dq_max: operational joint-velocity limits ``|dq_i| <= dq_max_i`` [rad/s]
+            (chapter 4: (7.8, 5)); not enforced by the dynamics, reported by the env,
+            enforced (soft) by the safety filter.
     """
 
     m1: float = 0.193
@@ -58,8 +64,20 @@ class PendubotParams:
     fc2: float = 0.0
     fc_eps: float = 0.05
     u_max: float = 0.4
+    dq_max: tuple[float, float] = (7.8, 5.0)
 
     def __post_init__(self) -> None:
+        try:
+            dq = tuple(float(v) for v in self.dq_max)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"PendubotParams.dq_max must be two positive numbers, got {self.dq_max!r}"
+            ) from exc
+        if len(dq) != 2 or not all(np.isfinite(v) and v > 0 for v in dq):
+            raise ValueError(
+                f"PendubotParams.dq_max must be two positive finite numbers, got {self.dq_max!r}"
+            )
+        object.__setattr__(self, "dq_max", dq)
         for name in ("m1", "l1", "m2", "l2", "g", "u_max", "fc_eps"):
             v = getattr(self, name)
             if not np.isfinite(v) or v <= 0:
@@ -91,9 +109,6 @@ class Pendubot(Model):
     input_names = ("u [N m]",)
     params_cls = PendubotParams
     params: PendubotParams
-
-    #: Joint-velocity bounds of chapter 4, ``|dq| <= (7.8, 5)`` rad/s (operational).
-    DQ_MAX = np.array([7.8, 5.0])
 
     def _mass_matrix(self, q2: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
         """Entries ``(m11, m12, m22)`` of the mass matrix, eq. (3.3)."""
@@ -138,6 +153,12 @@ class Pendubot(Model):
         return np.array([self.params.u_max])
 
     @property
+    def state_limits(self) -> StateLimits:
+        """``|dq| <= dq_max`` on ``(dq1, dq2)`` (chapter 4), from :attr:`PendubotParams.dq_max`."""
+        dq = self.params.dq_max
+        return StateLimits((2, 3), (-dq[0], -dq[1]), dq)
+
+    @property
     def up_up(self) -> np.ndarray:
         """Unstable equilibrium, both links upright: ``(0, 0, 0, 0)``."""
         return np.zeros(4)
@@ -176,3 +197,50 @@ class Pendubot(Model):
         elbow = np.array([-p.l1 * np.sin(q1), p.l1 * np.cos(q1)])
         tip = elbow + np.array([-p.l2 * np.sin(q1 + q2), p.l2 * np.cos(q1 + q2)])
         return np.stack([elbow, tip])
+
+
+class PendubotObservation:
+    """Raw Pendubot state ``(q1, q2, dq1, dq2)`` -> the ``PendubotEnv`` observation.
+
+    ``(cos q1, sin q1, cos q2, sin q2, dq1, dq2)`` with the velocities clipped to
+    ``+-vel_max``, float32 like the env. The env observes through this map and the
+    policies' rollouts (numpy and compiled CasADi, :meth:`symbolic`) use the same one.
+
+    Args:
+        vel_max: velocity clip [rad/s].
+    """
+
+    size = 6
+
+    def __init__(self, vel_max: float = 100.0) -> None:
+        self.vel_max = float(vel_max)
+
+    def __call__(self, x: Sequence[float] | np.ndarray, dtype: Any = np.float32) -> np.ndarray:
+        out = np.empty(6, dtype=np.float64)
+        self.into(np.asarray(x, dtype=float).ravel(), out)
+        return out.astype(dtype, copy=False)
+
+    def symbolic(self, x: Any) -> Any:
+        """The same map on a CasADi symbol (for rollouts compiled with ERK4)."""
+        import casadi as ca
+
+        vm = self.vel_max
+        return ca.vertcat(
+            ca.cos(x[0]),
+            ca.sin(x[0]),
+            ca.cos(x[1]),
+            ca.sin(x[1]),
+            ca.fmin(ca.fmax(x[2], -vm), vm),
+            ca.fmin(ca.fmax(x[3], -vm), vm),
+        )
+
+    def into(self, x: np.ndarray, out: np.ndarray) -> None:
+        """Write the observation of ``x`` into ``out[:6]`` (float64, no allocation)."""
+        q1, q2, v1, v2 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        vm = self.vel_max
+        out[0] = math.cos(q1)
+        out[1] = math.sin(q1)
+        out[2] = math.cos(q2)
+        out[3] = math.sin(q2)
+        out[4] = v1 if -vm <= v1 <= vm else math.copysign(vm, v1)
+        out[5] = v2 if -vm <= v2 <= vm else math.copysign(vm, v2)

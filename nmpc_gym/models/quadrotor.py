@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model
+from nmpc_gym.models.base import Model, StateLimits
 
 __all__ = [
     "Crazyflie",
@@ -334,6 +334,11 @@ class MikroKopter(Model):
         """Rotor speed [kHz] at which thrust equals weight."""
         p = self.params
         return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
+
+    @property
+    def state_limits(self) -> StateLimits:
+        """Rotor speeds ``0 <= Omega_i <= omega_max`` (Table 7.1), from the parameters."""
+        return StateLimits((12, 13, 14, 15), (0.0,) * 4, (self.params.omega_max,) * 4)
 
     @property
     def hover_torque(self) -> float:

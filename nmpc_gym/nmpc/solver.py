@@ -144,7 +144,7 @@ class RTISolver:
             ``primal_tol``, ``dual_tol``).
 
     Example:
-        >>> from nmpc_gym.nmpc import pendubot_ocp
+        >>> from nmpc_gym.presets.pendubot import pendubot_ocp
         >>> solver = RTISolver(pendubot_ocp(), codegen=False)
         >>> res = solver.step([0.05, 0.0, 0.0, 0.0])
         >>> str(res.status), bool(abs(res.u0[0]) <= 0.4)

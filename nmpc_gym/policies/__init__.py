@@ -1,6 +1,6 @@
 """Policies: LQR at equilibria, LQR switching, and DDPG reference policies in numpy.
 
->>> from nmpc_gym.policies import available_policies, load_policy, pendubot_lqr
+>>> from nmpc_gym.policies import available_policies, load_policy
 >>> "pendubot-ddpg" in available_policies()
 True
 """
@@ -11,13 +11,10 @@ from nmpc_gym.policies.lqr import (
     LQR,
     HysteresisSwitch,
     SwitchingController,
-    pendubot_lqr,
-    pendubot_switch,
     wrap_angles,
 )
 from nmpc_gym.policies.mlp import (
     CallablePolicy,
-    PendubotObservation,
     ReferencePolicy,
     as_policy,
     observation_for,
@@ -28,15 +25,12 @@ __all__ = [
     "LQR",
     "CallablePolicy",
     "HysteresisSwitch",
-    "PendubotObservation",
     "ReferencePolicy",
     "SwitchingController",
     "as_policy",
     "available_policies",
     "load_policy",
     "observation_for",
-    "pendubot_lqr",
-    "pendubot_switch",
     "policy_card",
     "policy_path",
     "wrap_angles",

@@ -12,8 +12,9 @@ Its linear part ``P = dz/dx`` at the equilibrium and a lifting ``L`` with
 ``A_r = P A L``, ``B_r = P B``.
 
 Example:
-    >>> from nmpc_gym.policies import pendubot_lqr
-    >>> lqr = pendubot_lqr()
+    >>> from nmpc_gym.models import Pendubot
+    >>> m = Pendubot()
+    >>> lqr = LQR(m, 0.002, [10, 10, 1, 1], 1.0, *m.equilibrium("up-up"), angle_indices=(0, 1))
     >>> bool(lqr.closed_loop_spectral_radius() < 1)
     True
     >>> lqr([0.05, -0.05, 0.0, 0.0]).shape
@@ -22,22 +23,18 @@ Example:
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from nmpc_gym.models.base import Model
-from nmpc_gym.models.pendubot import Pendubot
+from nmpc_gym.models.base import Model, wrap_angle
 
 __all__ = [
     "LQR",
     "HysteresisSwitch",
     "SwitchingController",
-    "pendubot_lqr",
-    "pendubot_switch",
     "quaternion_state_map",
     "wrap_angles",
 ]
@@ -50,7 +47,7 @@ def wrap_angles(e: np.ndarray, indices: Sequence[int]) -> np.ndarray:
     e = np.array(e, dtype=float)
     if len(indices):
         idx = list(indices)
-        e[idx] = (e[idx] + np.pi) % (2 * np.pi) - np.pi
+        e[idx] = wrap_angle(e[idx])
     return e
 
 
@@ -188,8 +185,14 @@ class LQR:
         self.S = S
         BtS = self.B.T @ S
         self.K = np.linalg.solve(self.R + BtS @ self.B, BtS @ self.A)
-        self._fast_pendubot = state_map is None and model.nx == 4 and model.nu == 1
-        self._k = self.K.ravel().copy()
+        # scalar path for the plain (unmapped) error: Python floats beat numpy's per-call
+        # overhead on the few-state systems an LQR balances
+        self._scalar = state_map is None and model.nx * model.nu <= 64
+        self._xeq_list = self.x_eq.tolist()
+        self._ueq_list = self.u_eq.tolist()
+        self._k_rows = self.K.tolist()
+        self._umin_list = self.u_min.tolist()
+        self._umax_list = self.u_max.tolist()
 
     def error(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Reduced error ``z(x)`` the gain acts on."""
@@ -209,19 +212,18 @@ class LQR:
 
     def __call__(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Control ``u = sat(u_eq - K z(x))`` for the raw state ``x``."""
-        if self._fast_pendubot:  # scalar path (a few us less per call)
-            e0, e1 = x[0] - self.x_eq[0], x[1] - self.x_eq[1]
-            if 0 in self.angle_indices:
-                e0 = (e0 + math.pi) % (2 * math.pi) - math.pi
-            if 1 in self.angle_indices:
-                e1 = (e1 + math.pi) % (2 * math.pi) - math.pi
-            k = self._k
-            u = self.u_eq[0] - (
-                k[0] * e0 + k[1] * e1 + k[2] * (x[2] - self.x_eq[2]) + k[3] * (x[3] - self.x_eq[3])
-            )
+        if self._scalar:
+            e = [float(xi) - xe for xi, xe in zip(x, self._xeq_list, strict=True)]
+            for i in self.angle_indices:
+                e[i] = wrap_angle(e[i])
+            u = [
+                ue - sum(k * ei for k, ei in zip(row, e, strict=True))
+                for ue, row in zip(self._ueq_list, self._k_rows, strict=True)
+            ]
             if self.saturate:
-                u = min(max(u, self.u_min[0]), self.u_max[0])
-            return np.array([u])
+                bounds = zip(u, self._umin_list, self._umax_list, strict=True)
+                u = [min(max(ui, lo), hi) for ui, lo, hi in bounds]
+            return np.array(u)
         u = self.unsaturated(x)
         if self.saturate:
             u = np.clip(u, self.u_min, self.u_max)
@@ -282,39 +284,6 @@ def quaternion_state_map(
         return np.concatenate([x[:i0] - x_eq[:i0], att, x[i1:] - x_eq[i1:]])
 
     return z
-
-
-#: Default Pendubot LQR weights on (q1, q2, dq1, dq2) and u. Angles dominate (the
-#: task is holding both links upright), velocities are weighted less so the gain stays
-#: moderate, and the input weight makes the linear law stay mostly inside |u| <= 0.4
-#: N m on the entry region of :func:`pendubot_switch`.
-PENDUBOT_Q = (10.0, 10.0, 1.0, 1.0)
-PENDUBOT_R = 1.0
-
-
-def pendubot_lqr(
-    dt: float = 0.002,
-    Q: Any = PENDUBOT_Q,
-    R: Any = PENDUBOT_R,
-    model: Pendubot | None = None,
-    steps: int = 1,
-) -> LQR:
-    """The chapter-4 balancing controller: LQR at up-up, angles wrapped.
-
-    Args:
-        dt: sampling period [s]; the thesis runs LQR and NMPC at 2 ms.
-        Q: state weight on ``(q1, q2, dq1, dq2)``; default ``diag(10, 10, 1, 1)``.
-        R: input weight on the torque [N m]; default 1.
-        model: the Pendubot model (default parameters of Table 3.1).
-        steps: ERK4 sub-steps of the discretisation.
-
-    Returns:
-        An :class:`LQR` at ``(0, 0, 0, 0)`` with zero equilibrium torque, saturated at
-        ``+-u_max``.
-    """
-    model = model if model is not None else Pendubot()
-    x_eq, u_eq = model.equilibrium("up-up")
-    return LQR(model, dt, Q, R, x_eq, u_eq, steps=steps, angle_indices=(0, 1))
 
 
 class HysteresisSwitch:
@@ -380,22 +349,6 @@ class HysteresisSwitch:
         self.active = False
 
 
-def pendubot_switch(
-    entry: Sequence[float] = (0.1, 0.1, 1.0, 1.0),
-    exit: Sequence[float] = (0.3, 0.3, 3.0, 3.0),
-) -> HysteresisSwitch:
-    """Hysteresis switch around up-up for the Pendubot (angles wrapped).
-
-    The defaults (entry: 0.1 rad on both angles -- the success tolerance -- and 1 rad/s
-    on both velocities; exit: three times that) come from the region the default
-    :func:`pendubot_lqr` (2 ms, ``|u| <= 0.4`` N m saturation) catches: from 99 of 100
-    uniform samples of the entry box and all samples of its half-size box it
-    converges to up-up (the tests check the half-size box). With 0.4 N m the
-    saturated LQR cannot catch much more: 0.2 rad / 2 rad/s boxes succeed in ~77 %.
-    """
-    return HysteresisSwitch(entry, exit, np.zeros(4), angle_indices=(0, 1))
-
-
 class SwitchingController:
     """``primary`` far from the equilibrium, ``lqr`` inside the hysteresis region.
 
@@ -404,7 +357,7 @@ class SwitchingController:
             ``primary(observe(x))`` (an observation policy such as
             :class:`~nmpc_gym.policies.ReferencePolicy`); without, as ``primary(x)``.
         lqr: the local controller, called with the raw state.
-        switch: the hysteresis region (default :func:`pendubot_switch`).
+        switch: the hysteresis region (e.g. ``preset_for(model).switch()``).
         observe: raw state -> observation of ``primary`` (default: ``primary.observe``
             if it has one).
 
@@ -416,12 +369,17 @@ class SwitchingController:
         self,
         primary: Callable[[np.ndarray], Any],
         lqr: Callable[[np.ndarray], np.ndarray],
-        switch: HysteresisSwitch | None = None,
+        switch: HysteresisSwitch,
         observe: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> None:
         self.primary = primary
         self.lqr = lqr
-        self.switch = switch if switch is not None else pendubot_switch()
+        if not isinstance(switch, HysteresisSwitch):
+            raise TypeError(
+                "SwitchingController: switch must be a HysteresisSwitch, "
+                f"got {type(switch).__name__}"
+            )
+        self.switch = switch
         if observe is None:
             observe = getattr(primary, "observe", None)
         self.observe = observe

@@ -1,0 +1,148 @@
+"""Pendubot preset (thesis ch. 4): OCP (4.1), the balancing LQR, its switch box, filter settings.
+
+Every limit is read from the model (``PendubotParams.u_max``, ``PendubotParams.dq_max``),
+every period from the caller (the env's ``dt``): a retargeted Pendubot (other masses, a
+6 N m motor, other velocity limits) gets its own limits enforced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from nmpc_gym.models.pendubot import Pendubot
+from nmpc_gym.nmpc.ocp import OCP
+from nmpc_gym.policies.lqr import LQR, HysteresisSwitch
+from nmpc_gym.presets import Preset, register_preset
+
+__all__ = [
+    "PENDUBOT_Q",
+    "PENDUBOT_R",
+    "PendubotPreset",
+    "pendubot_lqr",
+    "pendubot_ocp",
+    "pendubot_switch",
+]
+
+#: OCP (4.1): stage weight on ``(q1, q2, dq1, dq2, u)`` and terminal weight on the state.
+W_STAGE = (3.0, 3.0, 1.0, 1.0, 5.0)
+W_TERMINAL = (3.0, 3.0, 1.0, 1.0)
+#: OCP (4.1): penalty of the soft velocity bounds.
+RHO = 40.0
+#: OCP (4.1): number of shooting intervals.
+N_HORIZON = 10
+
+
+def pendubot_ocp(
+    model: Pendubot | None = None,
+    N: int = N_HORIZON,
+    dt: float = 0.002,
+    rho: float = RHO,
+    slack: str = "l2",
+    steps: int = 1,
+    **options: Any,
+) -> OCP:
+    """OCP (4.1) of the Pendubot swing-up (thesis ch. 4, lines 1470-1490).
+
+    ``W = diag(3, 3, 1, 1, 5)``, ``W_N = diag(3, 3, 1, 1)``, ``|u| <= u_max`` hard and
+    ``|dq| <= dq_max`` soft on stages ``1..N`` with penalty ``rho`` (40): ``slack="l2"``
+    puts it on ``Zl = Zu`` (the thesis' quadratic penalty), ``"l1"`` on ``zl = zu``
+    (exact penalty). ``u_max`` and ``dq_max`` are the model's parameters (thesis: 0.4 N m,
+    (7.8, 5) rad/s). The shooting interval is not given in ch. 4; 2 ms (the thesis'
+    sampling time) is the default here, the safety filter passes its env's period.
+    Extra ``options`` are passed to :class:`~nmpc_gym.nmpc.OCP` (e.g. ``yref``).
+    """
+    model = Pendubot() if model is None else model
+    return PendubotPreset().ocp(model, N=N, dt=dt, rho=rho, slack=slack, steps=steps, **options)
+
+
+#: LQR weights of :func:`pendubot_lqr` on ``(q1, q2, dq1, dq2)`` and the torque.
+PENDUBOT_Q = (10.0, 10.0, 1.0, 1.0)
+PENDUBOT_R = 1.0
+
+
+def pendubot_lqr(
+    dt: float = 0.002,
+    Q: Any = PENDUBOT_Q,
+    R: Any = PENDUBOT_R,
+    model: Pendubot | None = None,
+    steps: int = 1,
+) -> LQR:
+    """The chapter-4 balancing controller: LQR at up-up, angles wrapped.
+
+    Args:
+        dt: sampling period [s]; the thesis runs LQR and NMPC at 2 ms.
+        Q: state weight on ``(q1, q2, dq1, dq2)``; default ``diag(10, 10, 1, 1)``.
+        R: input weight on the torque [N m]; default 1.
+        model: the Pendubot model (default parameters of Table 3.1).
+        steps: ERK4 sub-steps of the discretisation.
+
+    Returns:
+        An :class:`~nmpc_gym.policies.LQR` at ``(0, 0, 0, 0)`` with zero equilibrium
+        torque, saturated at the model's ``+-u_max``.
+
+    Example:
+        >>> lqr = pendubot_lqr()
+        >>> bool(lqr.closed_loop_spectral_radius() < 1)
+        True
+    """
+    model = model if model is not None else Pendubot()
+    x_eq, u_eq = model.equilibrium("up-up")
+    return LQR(model, dt, Q, R, x_eq, u_eq, steps=steps, angle_indices=(0, 1))
+
+
+def pendubot_switch(
+    entry: Sequence[float] = (0.1, 0.1, 1.0, 1.0),
+    exit: Sequence[float] = (0.3, 0.3, 3.0, 3.0),
+) -> HysteresisSwitch:
+    """Hysteresis switch around up-up for the Pendubot (angles wrapped).
+
+    The defaults (entry: 0.1 rad on both angles -- the success tolerance -- and 1 rad/s
+    on both velocities; exit: three times that) come from the region the default
+    :func:`pendubot_lqr` (2 ms, ``|u| <= 0.4`` N m saturation) catches: from 99 of 100
+    uniform samples of the entry box and all samples of its half-size box it
+    converges to up-up (the tests check the half-size box). With 0.4 N m the
+    saturated LQR cannot catch much more: 0.2 rad / 2 rad/s boxes succeed in ~77 %.
+    """
+    return HysteresisSwitch(entry, exit, np.zeros(4), angle_indices=(0, 1))
+
+
+#: Filter settings of ``nmpc_gym/PendubotFiltered-v0``: one RTI per 20 ms env step,
+#: 10 shooting intervals of 20 ms (a 200 ms look-ahead), ERK4 with 4 sub-steps (5 ms,
+#: as accurate as the plant's 2 ms steps for this motion), a stiff L2 slack penalty.
+FILTERED = {"N": 10, "steps": 4, "slack": "l2", "rho": 1e4, "warm_start": "shift"}
+
+#: Filter settings of ``nmpc_gym/PendubotFilteredShort-v0``: those of :data:`FILTERED`
+#: with a 3-interval (60 ms) look-ahead. In action-filter mode the reference is the
+#: proposed torque *held* over the whole horizon; a policy does not hold its torque for
+#: 200 ms, so with N = 10 the filter reacts to violations the policy would never cause
+#: and blunts the energy pumping (the shipped swing-up policies succeed 0/20 through
+#: ``PendubotFiltered-v0``, 20/20 through this env; the cliff lies between N = 6 and
+#: N = 7, measured). The velocity bounds are kept just the same.
+FILTERED_SHORT = {**FILTERED, "N": 3}
+
+
+class PendubotPreset(Preset):
+    """OCP (4.1) with the model's limits; N = 10, rho = 40 (L2)."""
+
+    N = N_HORIZON
+    rho = RHO
+    filter_presets = {"filtered": FILTERED, "filtered-short": FILTERED_SHORT}  # noqa: RUF012
+
+    def ocp(self, model: Pendubot, **kw: Any) -> OCP:  # type: ignore[override]
+        kw.setdefault("W", list(W_STAGE))
+        kw.setdefault("W_e", list(W_TERMINAL))
+        return super().ocp(model, **kw)
+
+    def lqr(self, model: Pendubot, dt: float, steps: int = 1) -> LQR:
+        """:func:`pendubot_lqr` for ``model`` at period ``dt``."""
+        return pendubot_lqr(dt, model=model, steps=steps)
+
+    def switch(self) -> HysteresisSwitch:
+        """:func:`pendubot_switch` (the LQR's entry/exit boxes)."""
+        return pendubot_switch()
+
+
+register_preset(Pendubot, PendubotPreset())

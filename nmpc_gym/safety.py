@@ -1,0 +1,371 @@
+"""The NMPC safety filter core: RTI NMPC that keeps a robot's limits over any policy.
+
+Usable without Gymnasium: ``u, report = filt(x, proposal)`` (action filter) or
+``u, report = filt(x)`` (reference-policy mode) from any control loop — another
+simulator, a robot driver, a benchmark harness. :class:`nmpc_gym.wrappers.NMPCSafetyFilter`
+is a thin Gymnasium wrapper around it.
+
+The thesis' design (ch. 4, "Reference trajectory"): at every sampling instant the
+reference is rolled out on the dynamic model with ERK4 over the prediction horizon from
+the current state — the proposal held constant, or the (unconstrained) policy in closed
+loop; the state-control trajectory becomes the time-varying reference of the OCP (4.1)
+and one RTI (Algorithm 1) returns the closest input that respects the hard input bounds
+and the soft state constraints.
+
+Example:
+    >>> from nmpc_gym.models import Pendubot
+    >>> from nmpc_gym.presets import preset_for
+    >>> m = Pendubot(u_max=0.3)
+    >>> filt = SafetyFilter(m, preset_for(m).ocp(m, dt=0.002), codegen=False)
+    >>> u, report = filt(m.down_down, [1.0])      # beyond the 0.3 N m actuator
+    >>> float(u[0]), report["modified"]
+    (0.3, True)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, TypedDict
+
+import numpy as np
+
+from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym.models.base import Model
+from nmpc_gym.nmpc.ocp import OCP
+from nmpc_gym.nmpc.solver import RTIResult, RTISolver
+from nmpc_gym.protocols import StatePolicy
+
+__all__ = ["FilterReport", "SafetyFilter", "filter_ocp"]
+
+
+class FilterReport(TypedDict):
+    """What one filter call did (``info["safety_filter"]`` in the wrapper).
+
+    Times in microseconds.
+    """
+
+    proposed: np.ndarray
+    applied: np.ndarray
+    modified: bool
+    max_slack: float
+    predicted_violation: float
+    qp_status: str
+    fallback: bool
+    reference_repaired: bool
+    qp_iter: int
+    solve_time_us: float
+    rollout_time_us: float
+    loop_time_us: float
+
+
+def filter_ocp(
+    model: Model,
+    period: float,
+    substeps: int = 1,
+    *,
+    dt: float | None = None,
+    steps: int | None = None,
+    **options: Any,
+) -> OCP:
+    """The default safety-filter OCP of ``model`` for a loop that runs every ``period`` s.
+
+    The rule: the shooting interval is the loop's period (``dt = period``: one RTI per
+    shooting interval, so the shifted solution is an exact warm start) and each interval
+    is integrated with the loop plant's own ERK4 sub-step (``steps = substeps``: the
+    filter predicts with bit-for-bit the env's step map). A different ``dt`` keeps the
+    plant's integration step, ``steps = ceil(dt / (period / substeps))``. ``N``, weights
+    and penalties come from the robot's preset (:func:`nmpc_gym.presets.preset_for`),
+    the limits from the model's parameters; ``options`` override any of them.
+    """
+    from nmpc_gym.presets import preset_for
+
+    if dt is None:
+        dt, default_steps = float(period), int(substeps)
+    else:
+        h = float(period) / int(substeps)
+        default_steps = max(1, math.ceil(float(dt) / h - 1e-9))
+    return preset_for(model).ocp(
+        model, dt=dt, steps=default_steps if steps is None else steps, **options
+    )
+
+
+class SafetyFilter:
+    """RTI NMPC over proposals or a reference policy; ``filt(x, proposal) -> (u, report)``.
+
+    Two modes:
+
+    1. **Action filter** — ``filt(x, a)``: ``a`` is the proposed input; held over the
+       horizon, its rollout on the model is the reference, and the first NMPC input is
+       returned. If the reference satisfies every constraint, the optimum *is* the
+       reference and the proposal passes unchanged.
+    2. **Reference policy** (thesis ch. 4) — ``filt(x)`` with ``policy`` given: the
+       policy is rolled out on the model from ``x`` over the horizon (closed loop) and
+       the NMPC tracks that state-control trajectory.
+
+    A QP failure never raises: the solver falls back to the shifted previous solution,
+    the report says so, and the returned input is always finite and inside the hard
+    input bounds.
+
+    Args:
+        model: the prediction model.
+        ocp: the OCP (limits, weights, horizon); see :func:`filter_ocp` for the default.
+        period: time between calls [s] (the loop's period); default: the first shooting
+            interval. With ``warm_start="shift"`` the previous solution is shifted by it.
+        policy: a reference policy on raw states (:class:`~nmpc_gym.protocols.StatePolicy`,
+            e.g. from :func:`nmpc_gym.policies.as_policy`); ``None``: action filter only.
+        warm_start: ``"reference"`` (initialise each RTI at the rollout, default) or
+            ``"shift"`` (the shifted previous solution, thesis sec. 2.5).
+        qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
+        tol: ``|applied - proposed|`` above this counts as modified.
+
+    Raises:
+        TypeError: if ``policy`` is not a :class:`~nmpc_gym.protocols.StatePolicy`.
+        ValueError: for an OCP of other dimensions than the model, a bad ``warm_start``
+            or ``period``.
+    """
+
+    def __init__(
+        self,
+        model: Model,
+        ocp: OCP,
+        *,
+        period: float | None = None,
+        policy: StatePolicy | None = None,
+        warm_start: str = "reference",
+        qp_solver: str = "auto",
+        qp_options: dict[str, Any] | None = None,
+        codegen: bool = True,
+        tol: float = 1e-6,
+    ) -> None:
+        if not isinstance(model, Model):
+            raise TypeError(f"SafetyFilter: model must be a Model, got {type(model).__name__}")
+        if not isinstance(ocp, OCP):
+            raise TypeError(f"SafetyFilter: ocp must be an OCP, got {type(ocp).__name__}")
+        if ocp.nx != model.nx or ocp.nu != model.nu:
+            raise ValueError(
+                f"SafetyFilter: OCP has nx={ocp.nx}, nu={ocp.nu}; "
+                f"the model has nx={model.nx}, nu={model.nu}"
+            )
+        if warm_start not in ("reference", "shift"):
+            raise ValueError(
+                f"SafetyFilter: warm_start must be 'reference' or 'shift', got {warm_start!r}"
+            )
+        if policy is not None and not isinstance(policy, StatePolicy):
+            raise TypeError(
+                "SafetyFilter: policy must have act_state(x) and rollout(...) "
+                f"(nmpc_gym.protocols.StatePolicy), got {type(policy).__name__}; "
+                "adapt it with nmpc_gym.policies.as_policy"
+            )
+        h = ocp.dt
+        period = float(h[0]) if period is None else float(period)
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"SafetyFilter: period must be positive and finite, got {period}")
+        if not (math.isfinite(tol) and tol >= 0):
+            raise ValueError(f"SafetyFilter: tol must be >= 0 and finite, got {tol}")
+        self.model, self.ocp, self.policy = model, ocp, policy
+        self.period, self.warm_start, self.tol = period, warm_start, float(tol)
+        self._uniform = bool(np.all(h == h[0]))
+        # The solver's own shift drops one shooting node: the right warm start only when
+        # the filter runs once per shooting interval. Otherwise the filter shifts the
+        # previous solution by its period itself (interpolating states).
+        self._solver_shift = warm_start == "shift" and self._uniform and abs(h[0] - period) < 1e-12
+        self.solver = RTISolver(
+            ocp, qp_solver=qp_solver, codegen=codegen, shift=self._solver_shift,
+            qp_options=qp_options,
+        )  # fmt: skip
+        N, nx, nu = ocp.N, model.nx, model.nu
+        self._X = np.zeros((N + 1, nx))
+        self._U = np.zeros((N, nu))
+        self._yref = np.zeros((N, nx + nu))
+        self._sims = [model.simulator(float(hk), ocp.steps) for hk in h]
+        self._hold = (
+            BufferedFunction(model.discretize(float(h[0]), ocp.steps).mapaccum(N))
+            if self._uniform
+            else None
+        )
+        self._t_nodes = np.concatenate([[0.0], np.cumsum(h)])
+        self._lbu = np.asarray(ocp.lbu, dtype=float)
+        self._ubu = np.asarray(ocp.ubu, dtype=float)
+        self._idxbx = np.asarray(ocp.idxbx, dtype=int)
+        self._lbx = np.asarray(ocp.lbx, dtype=float)
+        self._ubx = np.asarray(ocp.ubx, dtype=float)
+        self._initialised = False
+        self.last_result: RTIResult | None = None
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def reference(self) -> tuple[np.ndarray, np.ndarray]:
+        """The last reference ``(X (N+1, nx), U (N, nu))`` the NMPC tracked (copies)."""
+        return self._X.copy(), self._U.copy()
+
+    def reset(self) -> None:
+        """Forget the previous solution (call at every episode start)."""
+        self.solver.reset()
+        self._initialised = False
+        self.last_result = None
+
+    def __call__(self, x: Any, proposal: Any = None) -> tuple[np.ndarray, FilterReport]:
+        """One filter step from state ``x``: ``(applied input, report)``.
+
+        Args:
+            x: the current state ``(nx,)`` (a non-finite estimate is tolerated: the solver
+                falls back and the report says so).
+            proposal: the proposed input ``(nu,)``; ``None`` uses the reference policy.
+
+        Raises:
+            ValueError: for a proposal of the wrong shape or non-finite, or ``None``
+                without a policy (before any state changes).
+        """
+        t0 = time.perf_counter()
+        a = None if proposal is None else self._check_proposal(proposal)
+        if a is None and self.policy is None:
+            raise ValueError("SafetyFilter: proposal is None but no reference policy was given")
+        x = self._check_state(x)
+        repaired = False
+        if np.all(np.isfinite(x)):
+            if a is None:
+                self._rollout_policy(x)
+            else:
+                self._rollout_hold(x, a)
+            repaired = self._sanitize_reference()
+            t1 = time.perf_counter()
+            nx = self.model.nx
+            self._yref[:, :nx] = self._X[:-1]
+            self._yref[:, nx:] = self._U
+            self.solver.set_reference(self._yref, self._X[-1])
+            if self.warm_start == "reference" or not self._initialised:
+                self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
+                self._initialised = True
+        else:  # a broken state estimate: the solver falls back (status "nan_input")
+            t1 = time.perf_counter()
+            if a is not None:
+                self._U[0] = a
+        res = self.solver.step(x)
+        self.last_result = res
+        if self.warm_start == "shift" and not self._solver_shift:
+            self._shift_by_period(res)
+        applied = np.clip(res.u0, self._lbu, self._ubu)
+        fallback = bool(res.fallback)
+        if not np.all(np.isfinite(applied)):  # never hand NaN to the plant
+            u0 = self._U[0] if np.all(np.isfinite(self._U[0])) else np.zeros(self.model.nu)
+            applied, fallback = np.clip(u0, self._lbu, self._ubu), True
+        proposed = self._U[0].copy()
+        t2 = time.perf_counter()
+        report: FilterReport = {
+            "proposed": proposed,
+            "applied": applied.copy(),
+            "modified": bool(np.max(np.abs(applied - proposed)) > self.tol),
+            "max_slack": float(max(np.max(res.sl, initial=0.0), np.max(res.su, initial=0.0))),
+            "predicted_violation": self._predicted_violation(res.x),
+            "qp_status": str(res.status),
+            "fallback": fallback,
+            "reference_repaired": repaired,
+            "qp_iter": int(res.qp_iter),
+            "solve_time_us": float(res.time_total),
+            "rollout_time_us": (t1 - t0) * 1e6,
+            "loop_time_us": (t2 - t0) * 1e6,
+        }
+        return applied, report
+
+    def close(self) -> None:
+        """Release the solver and the compiled functions."""
+        self.solver = None  # type: ignore[assignment]
+        self._sims = []
+        self._hold = None
+
+    # ------------------------------------------------------------------ internals
+    def _check_state(self, x: Any) -> np.ndarray:
+        try:
+            arr = np.asarray(x, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"SafetyFilter: state must be numeric of shape ({self.model.nx},), got {x!r}"
+            ) from exc
+        if arr.size != self.model.nx:
+            raise ValueError(
+                f"SafetyFilter: expected a state of shape ({self.model.nx},), got {arr.shape}"
+            )
+        return arr.reshape(self.model.nx)
+
+    def _check_proposal(self, proposal: Any) -> np.ndarray:
+        nu = self.model.nu
+        try:
+            a = np.asarray(proposal, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(
+                f"SafetyFilter: proposal must be numeric of shape ({nu},), got {proposal!r}"
+            ) from exc
+        if a.size != nu or a.ndim > 2:
+            raise ValueError(f"SafetyFilter: expected a proposal of shape ({nu},), got {a.shape}")
+        a = a.reshape(nu)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"SafetyFilter: proposal must be finite, got {a.tolist()}")
+        return a
+
+    def _rollout_hold(self, x: np.ndarray, a: np.ndarray) -> None:
+        """Reference = the model driven by the proposed input held over the horizon.
+
+        The input reference is the proposal itself; the state reference is what the
+        robot would do with it, i.e. with the proposal saturated by the actuator.
+        """
+        X, U = self._X, self._U
+        X[0] = x
+        U[:] = np.clip(a, self._lbu, self._ubu)
+        if self._hold is not None:
+            X[1:] = self._hold(x, U.T)[0].T
+        else:
+            for k, sim in enumerate(self._sims):
+                X[k + 1] = sim(X[k], U[k])[0]
+        U[:] = a
+
+    def _rollout_policy(self, x: np.ndarray) -> None:
+        """Reference = the policy rolled out on the model (ERK4) from ``x``."""
+        pol = self.policy
+        if self._uniform:
+            pol.rollout(  # type: ignore[union-attr]
+                x, self.ocp.N, float(self.ocp.dt[0]), self.ocp.steps, out=(self._X, self._U)
+            )
+            return
+        X, U = self._X, self._U
+        X[0] = x
+        for k, sim in enumerate(self._sims):
+            U[k] = pol.act_state(X[k])  # type: ignore[union-attr]
+            X[k + 1] = sim(X[k], U[k])[0]
+
+    def _sanitize_reference(self) -> bool:
+        """Replace a diverging (non-finite) rollout by holding its last finite state."""
+        X, U = self._X, self._U
+        ok_x = np.all(np.isfinite(X), axis=1)
+        ok_u = np.all(np.isfinite(U), axis=1)
+        if ok_x.all() and ok_u.all():
+            return False
+        if not ok_u.all():
+            U[~ok_u] = np.clip(0.0, self._lbu, self._ubu)
+        if not ok_x.all():
+            bad = max(int(np.argmin(ok_x)), 1)  # X[0] is the (finite) measured state
+            X[bad:] = X[bad - 1]
+        return True
+
+    def _shift_by_period(self, res: RTIResult) -> None:
+        """Warm start: the new solution shifted by one period (states interpolated)."""
+        t = self._t_nodes
+        tq = np.minimum(t + self.period, t[-1])
+        Xw = np.empty_like(res.x)
+        for i in range(Xw.shape[1]):
+            Xw[:, i] = np.interp(tq, t, res.x[:, i])
+        k = np.minimum(np.searchsorted(t, tq[:-1], side="right") - 1, self.ocp.N - 1)
+        self.solver.init_trajectory(Xw, res.u[k])
+
+    def _predicted_violation(self, Xp: np.ndarray) -> float:
+        if self._idxbx.size == 0:
+            return 0.0
+        z = Xp[1:, self._idxbx]
+        return float(max(np.max(self._lbx - z), np.max(z - self._ubx), 0.0))
+
+    def __repr__(self) -> str:
+        mode = "reference policy" if self.policy is not None else "action filter"
+        return (
+            f"SafetyFilter({self.model.name}, {mode}, N={self.ocp.N}, "
+            f"dt={self.ocp.dt[0]:g}, steps={self.ocp.steps})"
+        )
