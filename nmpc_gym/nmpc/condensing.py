@@ -345,7 +345,7 @@ class CCondenser:
     @staticmethod
     def compile(nx: int, nu: int, ng: int, ng_e: int) -> tuple[Path | None, float]:
         """Compile (or find in the cache) the kernel for these dimensions."""
-        from nmpc_gym.nmpc.codegen import compile_c_source
+        from nmpc_gym._codegen import compile_c_source
 
         return compile_c_source(KERNEL_SOURCE, {"NX": nx, "NU": nu, "NG": ng, "NGE": ng_e})
 
