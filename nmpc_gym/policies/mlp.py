@@ -22,17 +22,14 @@ from __future__ import annotations
 
 import hashlib
 import math
-import os
-import shutil
 import subprocess
-import tempfile
 import warnings
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nmpc_gym._codegen import cflags, compile_function
 from nmpc_gym.models.base import Model
 
 __all__ = [
@@ -702,46 +699,17 @@ def as_policy(
     raise TypeError(f"as_policy: cannot make a policy out of {type(obj).__name__}")
 
 
-#: Compiler flags of the compiled rollouts (``$NMPC_GYM_CFLAGS`` overrides).
-CFLAGS = tuple(os.environ.get("NMPC_GYM_CFLAGS", "-O2").split())
-
-
-def cache_dir() -> Path:
-    """Directory of compiled rollouts: ``$NMPC_GYM_CACHE`` or ``~/.cache/nmpc_gym``."""
-    root = os.environ.get("NMPC_GYM_CACHE") or os.path.join(
-        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "nmpc_gym"
-    )
-    return Path(root) / "rollouts"
+#: Compiler flags of the compiled rollouts (part of their names; see
+#: :func:`nmpc_gym._codegen.cflags`, ``$NMPC_GYM_CFLAGS`` overrides).
+CFLAGS = cflags()
 
 
 def _compile(fun: Any) -> Any:
-    """Generate C for ``fun``, compile it with ``$CC`` (default ``cc``), load it.
+    """Compile ``fun`` with the package's helper (:func:`nmpc_gym._codegen.compile_function`).
 
-    The shared object is cached under :func:`cache_dir` by the function's name (which
-    carries a hash of everything it depends on), so each policy / horizon / interval
-    compiles once per machine (~1 s).
+    Cached and verified like every compiled object of the package. Raises ``OSError``
+    (no compiler, or ``NMPC_GYM_NO_CODEGEN=1``) or ``RuntimeError`` (the compiler or
+    the loader failed): :meth:`ReferencePolicy.rollout_function` turns that into the
+    CasADi VM (``backend="auto"``) or an error (``backend="compiled"``).
     """
-    import casadi as ca
-
-    name = fun.name()
-    d = cache_dir()
-    so = d / f"{name}.so"
-    if not so.exists():
-        cc = os.environ.get("CC", "cc")
-        if shutil.which(cc) is None:
-            raise OSError(f"no C compiler {cc!r} on PATH")
-        d.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=d) as tmp:
-            gen = ca.CodeGenerator(f"{name}.c")
-            gen.add(fun)
-            gen.generate(tmp + os.sep)
-            src = Path(tmp) / f"{name}.c"
-            tmp_so = Path(tmp) / f"{name}.so"
-            subprocess.run(
-                [cc, *CFLAGS, "-shared", "-fPIC", str(src), "-o", str(tmp_so), "-lm"],
-                check=True,
-                capture_output=True,
-                timeout=120,
-            )
-            os.replace(tmp_so, so)  # atomic (same directory): safe for parallel builds
-    return ca.external(name, str(so))
+    return compile_function(fun, on_error="raise")[0]
