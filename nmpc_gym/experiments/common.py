@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import platform
 import time
 from collections.abc import Iterable, Sequence
@@ -112,30 +113,18 @@ def environment_info() -> dict[str, Any]:
     """Where and when a result was produced (for the JSON files)."""
     import casadi
 
-    try:
-        import daqp  # noqa: F401
+    from nmpc_gym._codegen import cpu_id
+    from nmpc_gym.nmpc.qp import daqp_available
 
-        has_daqp = True
-    except ImportError:
-        has_daqp = False
-    cpu = platform.processor() or platform.machine()
     try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    try:
-        load = list(__import__("os").getloadavg())
+        load: list[float] | None = list(os.getloadavg())
     except (AttributeError, OSError):
         load = None
     return {
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "python": platform.python_version(),
         "casadi": casadi.__version__,
-        "daqp": has_daqp,
-        "cpu": cpu,
+        "daqp": daqp_available(),
+        "cpu": cpu_id(),
         "load_average": load,
     }
