@@ -13,18 +13,17 @@ from nmpc_gym.policies import (
     LQR,
     CallablePolicy,
     HysteresisSwitch,
-    PendubotObservation,
     ReferencePolicy,
     SwitchingController,
     as_policy,
     available_policies,
     load_policy,
-    pendubot_lqr,
-    pendubot_switch,
     policy_card,
 )
+from nmpc_gym.models.pendubot import PendubotObservation
 from nmpc_gym.policies.lqr import quaternion_state_map
-from nmpc_gym.train import evaluate_swingup
+from nmpc_gym.presets.pendubot import pendubot_lqr, pendubot_switch
+from nmpc_gym.train.evaluation import evaluate_swingup
 
 gym.register_envs(nmpc_gym)
 
@@ -42,11 +41,23 @@ def shipped() -> ReferencePolicy:
 
 
 # ----------------------------------------------------------------------------- LQR
-def test_pendubot_lqr_spectral_radius_below_one():
+def test_lqr_saturates_at_the_models_own_limit():
+    strong = Pendubot(u_max=6.0, m2=0.12)
+    lqr = pendubot_lqr(dt=0.002, model=strong)
+    far = np.array([0.8, -0.8, 4.0, -4.0])
+    assert abs(lqr.unsaturated(far)[0]) > 6.0  # the linear law asks for more
+    np.testing.assert_allclose(np.abs(lqr(far)), 6.0)
+    weak = pendubot_lqr(dt=0.002, model=Pendubot(u_max=0.1))
+    np.testing.assert_allclose(np.abs(weak(far)), 0.1)
+
+
+def test_lqr_scalar_path_equals_the_matrix_law():
     lqr = pendubot_lqr(dt=0.002)
-    rho = lqr.closed_loop_spectral_radius()
-    assert 0 < rho < 1
-    assert lqr.K.shape == (1, 4)
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        x = rng.uniform(-4, 4, size=4)
+        u = np.clip(lqr.unsaturated(x), lqr.u_min, lqr.u_max)
+        np.testing.assert_allclose(lqr(x), u, atol=1e-12)
 
 
 def test_lqr_stabilises_upright_on_model():
@@ -317,7 +328,7 @@ def test_shipped_policy_card(name):
 
 def test_shipped_policy_swings_up(shipped):
     if _needs_lqr(shipped.card):
-        ctl = SwitchingController(shipped, pendubot_lqr(dt=shipped.dt))
+        ctl = SwitchingController(shipped, pendubot_lqr(dt=shipped.dt), pendubot_switch())
         ev = evaluate_swingup(
             ctl, "nmpc_gym/Pendubot-v0", n_episodes=2, seed=123, state_feedback=True
         )
@@ -328,7 +339,7 @@ def test_shipped_policy_swings_up(shipped):
 
 def test_shipped_policy_with_lqr_switch_swings_up(shipped):
     env = gym.make("nmpc_gym/Pendubot-v0")
-    ctl = SwitchingController(shipped, pendubot_lqr(dt=env.unwrapped.dt))
+    ctl = SwitchingController(shipped, pendubot_lqr(dt=env.unwrapped.dt), pendubot_switch())
     for seed in (7, 8):
         env.reset(seed=seed)
         ctl.reset()

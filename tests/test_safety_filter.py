@@ -10,7 +10,8 @@ import nmpc_gym  # noqa: F401  (registers the envs)
 from nmpc_gym.models import Pendubot
 from nmpc_gym.wrappers import NMPCSafetyFilter
 
-DQ_MAX = Pendubot.DQ_MAX
+DQ_MAX = np.array(Pendubot().params.dq_max)
+U_MAX = Pendubot().params.u_max
 # The "long horizon" configuration: 10 intervals of 10 ms, a stiff L2 slack penalty.
 LONG = {"N": 10, "dt": 0.01, "slack": "l2", "rho": 1e4, "warm_start": "shift"}
 
@@ -43,7 +44,8 @@ def test_violent_policy_is_kept_inside_the_velocity_bounds():
     for k in range(1000):
         _, _, _, _, info = f.step(bang_bang(k))
         sf = info["safety_filter"]
-        assert abs(sf["applied"][0]) <= 0.4
+        assert not info["action_saturated"]  # the filter's input needed no actuator clipping
+        assert abs(info["applied_action"][0]) <= U_MAX
         assert not sf["fallback"]
         reported = max(reported, sf["max_slack"])
         peak = np.maximum(peak, np.abs(info["state"][2:]))
@@ -73,8 +75,10 @@ def test_hold_reference_equals_manual_rollout():
     f.step([0.3])
     F = f.model.discretize(0.002, 1)
     x = x0
+    X, U = f.core.reference
+    np.testing.assert_allclose(U, 0.3, atol=0)
     for k in range(f.ocp.N + 1):
-        np.testing.assert_allclose(f._X[k], x, atol=1e-12)
+        np.testing.assert_allclose(X[k], x, atol=1e-12)
         x = np.array(F(x, 0.3)).ravel()
 
 
@@ -94,23 +98,32 @@ def test_policy_reference_equals_manual_rollout():
     f.reset(seed=3)
     x0 = f.unwrapped.state
     f.step()
-    F = f.model.discretize(0.004, 1)
+    assert f.ocp.steps == 2  # dt = 4 ms keeps the env's 2 ms integration step
+    F = f.model.discretize(0.004, 2)
+    X, U = f.core.reference
     x = x0
     for k in range(8):
         u = pol.act_state(x)
-        np.testing.assert_allclose(f._X[k], x, atol=1e-12)
-        np.testing.assert_allclose(f._U[k], u, atol=1e-12)
+        np.testing.assert_allclose(X[k], x, atol=1e-12)
+        np.testing.assert_allclose(U[k], u, atol=1e-12)
         x = np.array(F(x, u)).ravel()
-    np.testing.assert_allclose(f._X[8], x, atol=1e-12)
+    np.testing.assert_allclose(X[8], x, atol=1e-12)
 
 
 def test_observation_policy_callable_is_adapted():
     # A plain callable obs -> action (like an SB3 predict) works as reference policy.
-    f = make(policy=lambda obs: np.array([0.1 * obs[4]]))
+    f = make(policy=lambda obs: np.array([0.1 * obs[4] + 0.2 * obs[1]]))
     obs, _ = f.reset(seed=4)
     obs, _, _, _, info = f.step(None)
     assert obs.shape == (6,)
     assert info["safety_filter"]["qp_status"] == "success"
+    # the rollout observes each predicted state through the env's own observation map
+    X, U = f.core.reference
+    obs_map = f.unwrapped.observation_map
+    for k in range(f.ocp.N):
+        o = obs_map(X[k], dtype=np.float64)
+        np.testing.assert_allclose(U[k], [0.1 * o[4] + 0.2 * o[1]], atol=1e-6)
+    assert np.ptp(U) > 0  # a state-dependent reference, not a held constant
 
 
 def test_qp_failure_falls_back_inside_the_bounds():
@@ -120,8 +133,8 @@ def test_qp_failure_falls_back_inside_the_bounds():
     for k in range(20):
         _, _, _, _, info = f.step(bang_bang(k))
         sf = info["safety_filter"]
-        assert np.all(np.isfinite(sf["applied"]))
-        assert abs(sf["applied"][0]) <= 0.4
+        assert np.all(np.isfinite(info["applied_action"]))
+        assert not info["action_saturated"]
         seen |= sf["fallback"]
         if sf["fallback"]:
             assert sf["qp_status"] != "success"
@@ -129,11 +142,16 @@ def test_qp_failure_falls_back_inside_the_bounds():
 
 
 def test_applied_action_always_within_hard_bounds():
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    raw.reset(seed=6)
+    _, _, _, _, info = raw.step([5.0])
+    assert info["action_saturated"]  # without the filter the actuator clips
     f = make()
     f.reset(seed=6)
     _, _, _, _, info = f.step([5.0])
     assert info["safety_filter"]["modified"]
-    assert abs(info["safety_filter"]["applied"][0]) <= 0.4 + 1e-12
+    assert not info["action_saturated"]  # with it, the plant gets an admissible input
+    assert abs(info["applied_action"][0]) <= U_MAX
 
 
 @pytest.mark.parametrize(
@@ -142,8 +160,11 @@ def test_applied_action_always_within_hard_bounds():
 def test_bad_actions_raise(bad):
     f = make()
     f.reset(seed=0)
-    with pytest.raises(ValueError, match="NMPCSafetyFilter"):
+    x = f.unwrapped.state
+    with pytest.raises(ValueError, match="proposal"):
         f.step(bad)
+    np.testing.assert_array_equal(f.unwrapped.state, x)  # rejected before anything moved
+    f.step([0.0])  # and the filter is still usable
 
 
 def test_none_action_without_policy_raises():
@@ -199,10 +220,20 @@ def test_sb3_trains_through_the_filter():
     def factory():
         return gym.wrappers.RescaleAction(make(), -1.0, 1.0)
 
+    import torch
+
     venv = DummyVecEnv([factory])
     model = DDPG("MlpPolicy", venv, buffer_size=250, learning_starts=50, seed=0,
                  policy_kwargs={"net_arch": [16, 16]}, verbose=0)  # fmt: skip
+    before = [p.detach().clone() for p in model.actor.parameters()]
     model.learn(total_timesteps=200)
+    # the agent was trained on transitions that went through the filter
+    assert model.num_timesteps == 200
+    assert any(not torch.equal(a, b) for a, b in zip(before, model.actor.parameters()))
+    rewards = model.replay_buffer.rewards[: model.replay_buffer.pos]
+    assert rewards.size == 200 and np.all(np.isfinite(rewards))
+    filt = venv.envs[0].env
+    assert isinstance(filt, NMPCSafetyFilter) and filt.last_result is not None
     venv.close()
 
 
@@ -255,7 +286,9 @@ def test_quadrotor_filters_respect_the_input_bounds(env_id, proposal):
         _, _, terminated, _, info = f.step(proposal)
         sf = info["safety_filter"]
         assert sf["qp_status"] == "success"
-        assert np.all(sf["applied"] >= lo - 1e-12) and np.all(sf["applied"] <= hi + 1e-12)
+        assert not info["action_saturated"]
+        u = info["applied_action"]
+        assert np.all(u >= lo) and np.all(u <= hi)
         assert sf["modified"]
         if terminated:  # only input bounds are enforced: a full-thrust roll may still crash
             break
@@ -286,7 +319,7 @@ def test_non_finite_state_estimate_falls_back():
             assert sf["fallback"] and sf["qp_status"] == "nan_input"
         else:
             assert sf["qp_status"] == "success"
-        assert np.all(np.isfinite(sf["applied"])) and abs(sf["applied"][0]) <= 0.4
+        assert np.all(np.isfinite(info["applied_action"])) and not info["action_saturated"]
 
 
 class DivergingPolicy:
@@ -302,4 +335,138 @@ def test_diverging_reference_is_repaired_not_fatal():
     _, _, _, _, info = f.step()
     sf = info["safety_filter"]
     assert sf["reference_repaired"]
-    assert np.all(np.isfinite(sf["applied"])) and abs(sf["applied"][0]) <= 0.4
+    assert np.all(np.isfinite(info["applied_action"])) and not info["action_saturated"]
+
+
+# ---------------------------------------------------------------- the env's own limits
+RETARGETED = {"u_max": 0.3, "dq_max": (6.0, 4.0), "dt": 0.002, "substeps": 1,
+              "params": {"m1": 0.25, "l1": 0.16, "J2": 2.4e-4}}  # fmt: skip
+
+
+def test_filter_enforces_exactly_the_envs_limits():
+    """A retargeted Pendubot (other masses, a weaker motor, other velocity limits) gets its
+    own limits enforced, not the thesis robot's (issue 8: before, the OCP had 0.4 / (7.8, 5))."""
+    env = gym.make("nmpc_gym/Pendubot-v0", **RETARGETED)
+    f = NMPCSafetyFilter(env, codegen=False, N=10, dt=0.01, rho=1e4, warm_start="shift")
+    model = env.unwrapped.model
+    assert f.model.params == model.params and f.model.params.m1 == 0.25
+    np.testing.assert_array_equal(f.ocp.ubu, [0.3])
+    np.testing.assert_array_equal(f.ocp.lbu, [-0.3])
+    np.testing.assert_array_equal(f.ocp.ubx, [6.0, 4.0])
+    np.testing.assert_array_equal(f.ocp.lbx, [-6.0, -4.0])
+    f.reset(seed=0)
+    peak = np.zeros(2)
+    for k in range(1500):
+        _, _, _, _, info = f.step([1.0 if (k // 150) % 2 == 0 else -1.0])  # beyond 0.3
+        assert not info["action_saturated"]  # the filter, not the actuator, bounded it
+        assert abs(info["applied_action"][0]) <= 0.3
+        peak = np.maximum(peak, np.abs(info["state"][2:]))
+    assert np.all(peak - np.array([6.0, 4.0]) <= 0.1), peak
+    # the same proposals without the filter break the 4 rad/s limit
+    raw = gym.make("nmpc_gym/Pendubot-v0", **RETARGETED)
+    raw.reset(seed=0)
+    peak_raw = np.zeros(2)
+    for k in range(1500):
+        _, _, _, _, info = raw.step([1.0 if (k // 150) % 2 == 0 else -1.0])
+        peak_raw = np.maximum(peak_raw, np.abs(info["state"][2:]))
+    assert peak_raw[1] > 4.0 + 1.0, peak_raw
+
+
+@pytest.mark.parametrize(("dt", "substeps"), [(0.02, 10), (0.002, 1), (0.01, 5)])
+def test_default_shooting_interval_is_the_envs_period(dt, substeps):
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=dt, substeps=substeps)
+    f = NMPCSafetyFilter(env, codegen=False)
+    np.testing.assert_allclose(f.ocp.dt, dt)
+    assert f.ocp.steps == substeps and f.ocp.N == 10
+    # the OCP's ERK4 map is the env's step map
+    x = env.unwrapped.model.down_down + 0.1
+    env.reset(options={"state": x})
+    _, _, _, _, info = env.step([0.2])
+    F = f.ocp.discrete_dynamics()
+    x_next = np.array(F(x, 0.2, np.zeros(F.size1_in(2)), dt)).ravel()
+    np.testing.assert_allclose(x_next, info["state"], atol=1e-12)
+
+
+def test_core_runs_outside_gymnasium_and_matches_the_wrapper():
+    from nmpc_gym.safety import SafetyFilter, filter_ocp
+
+    env = gym.make("nmpc_gym/Pendubot-v0", **RETARGETED)
+    wrapped = NMPCSafetyFilter(env, codegen=False)
+    wrapped.reset(seed=3)
+    x = wrapped.unwrapped.state
+    model = env.unwrapped.model
+    core = SafetyFilter(model, filter_ocp(model, 0.002), codegen=False)
+    sim = model.simulator(0.002)
+    for k in range(100):
+        a = [0.5 * np.sin(0.05 * k)]
+        u, report = core(x, a)
+        x = np.array(sim(x, u)[0]).ravel()
+        _, _, _, _, info = wrapped.step(a)
+        np.testing.assert_array_equal(u, info["applied_action"])
+        np.testing.assert_allclose(x, info["state"], atol=1e-13)
+        assert report["qp_status"] == "success" and abs(u[0]) <= 0.3
+
+
+def test_robot_without_preset_gets_its_own_limits_from_the_generic_preset():
+    import casadi as ca
+
+    from nmpc_gym.models import Model, StateLimits
+    from nmpc_gym.presets import Preset, preset_for
+    from nmpc_gym.safety import SafetyFilter, filter_ocp
+
+    from dataclasses import dataclass
+
+    @dataclass(frozen=True)
+    class P:
+        u_max: float = 2.0
+        v_max: float = 1.0
+
+    class DoubleIntegrator(Model):
+        name, nx, nu = "double_integrator", 2, 1
+        state_names, input_names, params_cls = ("p", "v"), ("a",), P
+
+        def _build(self, x, u):
+            return ca.vertcat(x[1], u[0])
+
+        u_min = property(lambda self: np.array([-self.params.u_max]))
+        u_max = property(lambda self: np.array([self.params.u_max]))
+        state_limits = property(lambda self: StateLimits((1,), (-self.params.v_max,), (self.params.v_max,)))
+
+        def equilibrium(self):
+            return np.zeros(2), np.zeros(1)
+
+    m = DoubleIntegrator(v_max=0.5)
+    assert type(preset_for(m)) is Preset
+    ocp = filter_ocp(m, 0.05)
+    np.testing.assert_array_equal(ocp.ubx, [0.5])
+    np.testing.assert_array_equal(ocp.ubu, [2.0])
+    f = SafetyFilter(m, ocp, codegen=False)
+    x, sim = np.zeros(2), m.simulator(0.05)
+    vmax = 0.0
+    for _ in range(100):
+        u, _ = f(x, [2.0])  # full acceleration forever
+        x = np.array(sim(x, u)[0]).ravel()
+        vmax = max(vmax, abs(x[1]))
+    assert vmax <= 0.5 + 0.02, vmax
+
+
+def test_wrapper_is_recorded_in_the_spec():
+    f = make(N=8)
+    names = [w.name for w in f.spec.additional_wrappers]
+    assert names[-1] == "NMPCSafetyFilter"
+    assert f.spec.additional_wrappers[-1].kwargs["N"] == 8
+
+
+def test_registered_filtered_ids_use_the_presets_settings():
+    from nmpc_gym.presets.pendubot import FILTERED, FILTERED_SHORT
+
+    for env_id, settings in (("nmpc_gym/PendubotFiltered-v0", FILTERED),
+                             ("nmpc_gym/PendubotFilteredShort-v0", FILTERED_SHORT)):  # fmt: skip
+        env = gym.make(env_id, filter_kwargs={"codegen": False}, u_max=0.3)
+        f = env.get_wrapper_attr("core")
+        assert f.ocp.N == settings["N"] and f.ocp.steps == settings["steps"]
+        np.testing.assert_allclose(f.ocp.dt, env.unwrapped.dt)
+        np.testing.assert_array_equal(f.ocp.ubu, [0.3])  # env kwargs reach the limits
+        assert f.warm_start == "shift"
+    with pytest.raises(ValueError, match="unknown preset"):
+        gym.make("nmpc_gym/PendubotFiltered-v0", preset="nope")

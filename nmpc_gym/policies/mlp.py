@@ -31,90 +31,50 @@ import numpy as np
 
 from nmpc_gym._codegen import cflags, compile_function
 from nmpc_gym.models.base import Model
+from nmpc_gym.protocols import ObservationMap, StatePolicy, as_observation_map
 
 __all__ = [
     "CallablePolicy",
-    "PendubotObservation",
     "ReferencePolicy",
     "as_policy",
     "observation_for",
 ]
 
 
-class PendubotObservation:
-    """Raw Pendubot state ``(q1, q2, dq1, dq2)`` -> the ``PendubotEnv`` observation.
+def observation_for(env_or_id: Any) -> ObservationMap:
+    """The raw-state -> observation map of an env (an instance, wrapped or not, or an id).
 
-    ``(cos q1, sin q1, cos q2, sin q2, dq1, dq2)`` with the velocities clipped to
-    ``+-vel_max`` (the env's ``VEL_OBS_MAX``), float32 like the env.
-
-    Args:
-        vel_max: velocity clip [rad/s].
-    """
-
-    size = 6
-
-    def __init__(self, vel_max: float = 100.0) -> None:
-        self.vel_max = float(vel_max)
-
-    def __call__(self, x: Sequence[float] | np.ndarray, dtype: Any = np.float32) -> np.ndarray:
-        out = np.empty(6, dtype=np.float64)
-        self.into(np.asarray(x, dtype=float).ravel(), out)
-        return out.astype(dtype, copy=False)
-
-    def symbolic(self, x: Any) -> Any:
-        """The same map on a CasADi symbol (for rollouts compiled with ERK4)."""
-        import casadi as ca
-
-        vm = self.vel_max
-        return ca.vertcat(
-            ca.cos(x[0]),
-            ca.sin(x[0]),
-            ca.cos(x[1]),
-            ca.sin(x[1]),
-            ca.fmin(ca.fmax(x[2], -vm), vm),
-            ca.fmin(ca.fmax(x[3], -vm), vm),
-        )
-
-    def into(self, x: np.ndarray, out: np.ndarray) -> None:
-        """Write the observation of ``x`` into ``out[:6]`` (float64, no allocation)."""
-        q1, q2, v1, v2 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
-        vm = self.vel_max
-        out[0] = math.cos(q1)
-        out[1] = math.sin(q1)
-        out[2] = math.cos(q2)
-        out[3] = math.sin(q2)
-        out[4] = v1 if -vm <= v1 <= vm else math.copysign(vm, v1)
-        out[5] = v2 if -vm <= v2 <= vm else math.copysign(vm, v2)
-
-
-#: Env ids whose observation is :class:`PendubotObservation`.
-PENDUBOT_ENV_IDS = (
-    "nmpc_gym/Pendubot-v0",
-    "nmpc_gym/PendubotFiltered-v0",
-    "nmpc_gym/PendubotFilteredShort-v0",
-)
-
-
-def observation_for(env_or_id: Any) -> PendubotObservation:
-    """The raw-state -> observation map of a package env (an instance, wrapped or not, or an id).
+    The map is the env's own ``unwrapped.observation_map`` (see
+    :class:`nmpc_gym.protocols.ObservationMap`); for an id, the env is made once to read
+    it (a filtered id made by :func:`nmpc_gym.wrappers.make_filtered_env` names its base
+    env in its spec, which is made instead, without a filter).
 
     Raises:
-        ValueError: if the env has no known map (pass ``observe=`` explicitly then).
+        ValueError: if the env has no observation map (pass ``observe=`` explicitly then).
     """
     if isinstance(env_or_id, str):
-        # The filtered ids wrap the same PendubotEnv, with the same observation.
-        if env_or_id in PENDUBOT_ENV_IDS:
-            return PendubotObservation()
-    else:
-        from nmpc_gym.envs.pendubot import PendubotEnv
+        import gymnasium as gym
 
-        base = getattr(env_or_id, "unwrapped", env_or_id)
-        if isinstance(base, PendubotEnv):
-            return PendubotObservation(base.VEL_OBS_MAX)
-    raise ValueError(
-        f"observation_for: no raw-state observation map known for {env_or_id!r}; "
-        "pass observe=... explicitly"
-    )
+        import nmpc_gym
+
+        gym.register_envs(nmpc_gym)
+        spec = gym.spec(env_or_id)
+        base_id = (spec.kwargs or {}).get("env_id")
+        if base_id is not None:
+            return observation_for(base_id)
+        env = gym.make(env_or_id)
+        try:
+            return observation_for(env)
+        finally:
+            env.close()
+    base = getattr(env_or_id, "unwrapped", env_or_id)
+    obs_map = getattr(base, "observation_map", None)
+    if obs_map is None:
+        raise ValueError(
+            f"observation_for: {type(base).__name__} has no raw-state observation map "
+            "(an `observation_map` attribute); pass observe=... explicitly"
+        )
+    return obs_map
 
 
 _ACTIVATIONS = {"relu", "tanh", "identity"}
@@ -142,7 +102,8 @@ class ReferencePolicy:
         activation: hidden activation, ``"relu"``, ``"tanh"`` or ``"identity"``.
         action_low, action_high: physical action bounds; the output ``tanh`` is
             mapped affinely onto them.
-        observe: raw state -> observation (e.g. :class:`PendubotObservation`).
+        observe: raw state -> observation (an :class:`~nmpc_gym.protocols.ObservationMap`,
+            e.g. the env's ``unwrapped.observation_map``, or a plain callable).
         model: the dynamics used by :meth:`rollout` (e.g. ``env.unwrapped.model``).
         dt: the policy's control period [s] (default period of :meth:`rollout`).
         name: registry name, if any.
@@ -194,7 +155,7 @@ class ReferencePolicy:
             raise ValueError(f"ReferencePolicy: action bounds must have {self.action_dim} entries")
         if np.any(self.action_high <= self.action_low):
             raise ValueError("ReferencePolicy: need action_low < action_high")
-        self.observe_fn = observe
+        self.observe_fn = as_observation_map(observe)
         self.model = model
         self.dt = None if dt is None else float(dt)
         self.name = name
@@ -207,7 +168,7 @@ class ReferencePolicy:
         self._out = np.zeros(self.action_dim)
         self._half = (self.action_high - self.action_low) / 2
         self._mid = (self.action_high + self.action_low) / 2
-        self._obs_into = getattr(observe, "into", None)
+        self._obs_into = None if self.observe_fn is None else self.observe_fn.into
         self._sims: dict[tuple[float, int], Any] = {}
 
     # ------------------------------------------------------------------ evaluation
@@ -257,10 +218,7 @@ class ReferencePolicy:
         """Raw model state -> the env observation the policy was trained on."""
         if self.observe_fn is None:
             raise ValueError("ReferencePolicy: no observation map (pass observe=...)")
-        try:
-            return self.observe_fn(x, dtype=dtype)
-        except TypeError:
-            return np.asarray(self.observe_fn(x), dtype=dtype)
+        return self.observe_fn(x, dtype=dtype)
 
     def act_state(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Physical action for a raw state: ``self(self.observe(x))``, kept in float64."""
@@ -575,7 +533,7 @@ class CallablePolicy:
         if not callable(fn):
             raise TypeError(f"CallablePolicy: {fn!r} is not callable")
         self.fn = fn
-        self.observe_fn = observe
+        self.observe_fn = as_observation_map(observe)
         self.model = model
         self.dt = None if dt is None else float(dt)
         self.action_low = None if action_low is None else np.asarray(action_low, float).ravel()
@@ -591,10 +549,7 @@ class CallablePolicy:
         """Raw state -> observation (identity without an observation map)."""
         if self.observe_fn is None:
             return np.asarray(x, dtype=dtype)
-        try:
-            return self.observe_fn(x, dtype=dtype)
-        except TypeError:
-            return np.asarray(self.observe_fn(x), dtype=dtype)
+        return self.observe_fn(x, dtype=dtype)
 
     def act_state(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Physical action for a raw state."""
@@ -638,7 +593,9 @@ def as_policy(
     """Adapt any policy object to ``obs -> physical action`` with ``observe``/``rollout``.
 
     Args:
-        obj: a :class:`ReferencePolicy` / :class:`CallablePolicy` (returned as is), a
+        obj: a :class:`ReferencePolicy` / :class:`CallablePolicy` / any
+            :class:`~nmpc_gym.protocols.StatePolicy` (returned as is), an object with
+            ``act_state(x)`` only (raw states, rolled out here), a
             registry name (:func:`~nmpc_gym.policies.load_policy`), a path to an SB3
             TD3/DDPG zip, an SB3 model (TD3/DDPG: extracted into numpy; others: wrapped
             around ``predict(deterministic=True)``), or any callable ``obs -> action``.
@@ -653,7 +610,7 @@ def as_policy(
     Returns:
         The adapted policy.
     """
-    if isinstance(obj, ReferencePolicy | CallablePolicy):
+    if isinstance(obj, ReferencePolicy | CallablePolicy | StatePolicy):
         return obj
     base = getattr(env, "unwrapped", None)
     if base is not None:
@@ -694,6 +651,9 @@ def as_policy(
             return p_low + (a - s_low) / (s_high - s_low) * (p_high - p_low)
 
         return CallablePolicy(act, observe, model, dt, low, high)
+    act_state = getattr(obj, "act_state", None)
+    if callable(act_state):  # a state-feedback policy without its own rollout
+        return CallablePolicy(act_state, None, model, dt)  # its own actions, unclipped
     if callable(obj):
         return CallablePolicy(obj, observe, model, dt, action_low, action_high)
     raise TypeError(f"as_policy: cannot make a policy out of {type(obj).__name__}")

@@ -19,9 +19,14 @@ __all__ = ["MikroKopterPreset"]
 
 
 class MikroKopterPreset(Preset):
-    """Generic weights, hover reference, soft rotor-speed bounds (L2, rho = 1e3)."""
+    """Generic weights, hover reference, soft rotor-speed bounds (L2, rho = 1e3), N = 10.
 
-    N = 20
+    N = 10 (150 ms at 15 ms): at N = 20 the condensed QP with 4 soft bounds per stage
+    (160 slack variables) exceeds DAQP's iteration limit when a rotor is driven into its
+    bound (measured; the soft-constraint scaling of the engine is issue 9).
+    """
+
+    N = 10
 
     def ocp(  # type: ignore[override]
         self, model: MikroKopter, *, position: Any = (0.0, 0.0, 0.0), **kw: Any
