@@ -42,8 +42,9 @@ def test_pendubot_sqp_matches_ipopt_with_active_soft_constraints(pendubot_ref, q
     np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
     np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
     # slacks of (dq1 upper, dq2 lower) on stages 1..N
-    np.testing.assert_allclose(res.su[1:, 0], ref.su[0::2], atol=1e-5)
-    np.testing.assert_allclose(res.sl[1:, 1], ref.sl[1::2], atol=1e-5)
+    assert ref.su.shape == res.su.shape == (ocp.N + 1, 2)  # one slack layout for both
+    np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
+    np.testing.assert_allclose(res.sl, ref.sl, atol=1e-5)
 
 
 @pytest.mark.parametrize("qp_solver", ["daqp_condensed", "osqp_sparse"])
@@ -427,7 +428,7 @@ def test_c_condensing_sqp_matches_ipopt_with_active_soft_constraints(pendubot_re
     res = s.solve(X0_PENDUBOT, tol=1e-11)
     assert res.status == "success"
     np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
-    np.testing.assert_allclose(res.su[1:, 0], ref.su[0::2], atol=1e-5)
+    np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
 
 
 @pytest.mark.parametrize("qp_solver", ["daqp_condensed", "osqp_condensed"])
@@ -520,15 +521,16 @@ def test_ipopt_soft_terminal_and_path_constraints_are_consistent():
     )
     x0 = np.array([0.3, -0.1, 8.0, 0.0])
     ref = solve_ocp_ipopt(ocp, x0)
-    assert ref.success and ref.build_time >= 0.0
+    assert ref.success and ref.time_build >= 0.0
     F = ocp.discrete_dynamics()
     for k in range(ocp.N):
         xn = np.asarray(F(ref.x[k], ref.u[k], [], ocp.dt[k])).ravel()
         np.testing.assert_allclose(xn, ref.x[k + 1], atol=1e-9)
     assert np.all(ref.u >= -0.4 - 1e-6) and np.all(ref.u <= 0.4 + 1e-6)  # IPOPT bound relaxation
     rows = [(k, j) for k, j, w in ocp.constraint_rows() if w is not None]
-    assert len(rows) == ref.sl.size == ref.su.size
-    for (k, j), sl, su in zip(rows, ref.sl, ref.su, strict=True):
+    stage, col, _ = ocp.soft_slots()
+    sls, sus = ref.sl[stage, col], ref.su[stage, col]
+    for (k, j), sl, su in zip(rows, sls, sus, strict=True):
         nbx = ocp.nbx
         if j < nbx:
             v, lo, hi = ref.x[k, ocp.idxbx[j]], ocp.lbx[j], ocp.ubx[j]

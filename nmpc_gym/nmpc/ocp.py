@@ -290,6 +290,23 @@ class OCP:
                 rows.append((k, j, w))  # type: ignore[arg-type]
         return rows
 
+    def soft_slots(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """Where each soft row's slack goes in the stage layout of the results.
+
+        Returns ``(stage, col, ns_max)``: soft row ``i`` (in :meth:`constraint_rows`
+        order) is slack ``[stage[i], col[i]]`` of the ``(N+1, ns_max)`` arrays ``sl`` /
+        ``su`` of :class:`~nmpc_gym.nmpc.RTIResult` and :class:`~nmpc_gym.nmpc.IpoptResult`
+        (``col`` counts the stage's soft rows in order; zero-padded where a stage has
+        fewer).
+        """
+        stage = np.array([k for k, _, w in self.constraint_rows() if w is not None], dtype=int)
+        col = np.zeros(stage.size, dtype=int)
+        for k in range(self.N + 1):
+            sel = np.nonzero(stage == k)[0]
+            col[sel] = np.arange(sel.size)
+        ns_max = max(len(self.Zl), len(self.Zl_e), 1) if stage.size else 0
+        return stage, col, ns_max
+
     def discrete_dynamics(self) -> ca.Function:
         """ERK4 map ``F(x, u, p, dt) -> x_next`` over one interval (2.17c), ``steps`` sub-steps."""
         dt = ca.SX.sym("dt")

@@ -278,13 +278,7 @@ class RTISolver:
         self._ugA = self._ug[self._rs]
         wts_arr = np.array(wts, dtype=float).reshape(-1, 4)
         self._Zl, self._Zu, self._zl, self._zu = (wts_arr[:, i].copy() for i in range(4))
-        self._soft_stage = np.array([rows[i][0] for i in soft], dtype=int)
-        ns_max = max(len(ocp.Zl), len(ocp.Zl_e), 1) if len(soft) else 0
-        self._soft_col = np.zeros(len(soft), dtype=int)
-        for stage in range(N + 1):
-            sel = np.nonzero(self._soft_stage == stage)[0]
-            self._soft_col[sel] = np.arange(sel.size)
-        self._ns_max = ns_max
+        self._soft_stage, self._soft_col, self._ns_max = ocp.soft_slots()
         nsr = len(soft)
         self._nsr = nsr
         nU = N * nu

@@ -10,7 +10,7 @@ constraint values), ``Function.map``-ped over the N nodes inside a short MX grap
 whose size does not grow with N. Crazyflie OCP at N = 400 (shared 2-core machine):
 build 10.7 s -> 0.4 s, IPOPT 1.35 s -> 3.3 s (the exact Hessian is evaluated through
 the mapped MX derivatives instead of one flat SX graph), same solution (1e-14);
-``IpoptResult.build_time`` reports the build.
+``IpoptResult.time_build`` reports the build.
 """
 
 from __future__ import annotations
@@ -33,11 +33,16 @@ class IpoptResult:
 
     Attributes:
         x: states ``(N+1, nx)``; u: inputs ``(N, nu)``.
-        sl, su: slacks of the soft rows ``(n_soft,)`` in :meth:`OCP.constraint_rows` order.
+        sl, su: lower / upper slacks ``(N+1, ns_max)``, the layout of
+            :class:`~nmpc_gym.nmpc.RTIResult` (:meth:`OCP.soft_slots`).
         cost: objective including slack penalties. status: IPOPT return status.
         success: whether IPOPT converged. iterations: IPOPT iterations.
-        time: wall time of the solve [s] (without building the NLP).
-        build_time: wall time of building the NLP and the IPOPT instance [s].
+        time_solve: wall time of the solve [s] (without building the NLP).
+        time_build: wall time of building the NLP and the IPOPT instance [s].
+
+    Offline solves report seconds (``time_build``, ``time_solve``, as
+    ``TrajoptResult``); the real-time results (``RTIResult``, the safety filter's
+    report) report microseconds.
     """
 
     x: np.ndarray
@@ -48,8 +53,8 @@ class IpoptResult:
     status: str
     success: bool
     iterations: int
-    time: float
-    build_time: float = 0.0
+    time_solve: float
+    time_build: float = 0.0
 
 
 def solve_ocp_ipopt(
@@ -171,15 +176,19 @@ def solve_ocp_ipopt(
     stats = solver.stats()
     w_opt = np.asarray(sol["x"]).reshape(-1)
     nX = nx * (N + 1)
+    stage, col, ns_max = ocp.soft_slots()
+    sl, su = np.zeros((N + 1, ns_max)), np.zeros((N + 1, ns_max))
+    sl[stage, col] = w_opt[nX + nu * N : nX + nu * N + ns]
+    su[stage, col] = w_opt[nX + nu * N + ns :]
     return IpoptResult(
         x=w_opt[:nX].reshape(N + 1, nx),
         u=w_opt[nX : nX + nu * N].reshape(N, nu),
-        sl=w_opt[nX + nu * N : nX + nu * N + ns],
-        su=w_opt[nX + nu * N + ns :],
+        sl=sl,
+        su=su,
         cost=float(sol["f"]),
         status=str(stats.get("return_status")),
         success=bool(stats.get("success")),
         iterations=int(stats.get("iter_count", -1)),
-        time=elapsed,
-        build_time=t_build,
+        time_solve=elapsed,
+        time_build=t_build,
     )
