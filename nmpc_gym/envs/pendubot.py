@@ -9,12 +9,12 @@ import numpy as np
 from gymnasium import spaces
 
 from nmpc_gym.envs.base import ModelEnv
-from nmpc_gym.models.base import wrap_angle
 from nmpc_gym.models.pendubot import Pendubot, PendubotObservation, PendubotParams
 
 __all__ = ["PendubotEnv"]
 
 _cos = math.cos
+
 
 class PendubotEnv(ModelEnv):
     """Swing the Pendubot up from down-down and balance it at up-up.
@@ -81,7 +81,7 @@ class PendubotEnv(ModelEnv):
     ``state`` (raw state), ``time`` [s], ``applied_action`` (after saturation),
     ``action_saturated``, ``dq_max``, ``velocity_violation`` (``max(|dq| - dq_max, 0)``
     per joint), ``velocity_limit_exceeded``, ``upright`` (both links within 0.1 rad
-    of up-up).
+    of up-up, :meth:`Pendubot.is_upright <nmpc_gym.models.Pendubot.is_upright>`).
 
     ## Version History
     * v0: initial version.
@@ -170,7 +170,7 @@ class PendubotEnv(ModelEnv):
         return r, False
 
     def _extra_info(self) -> dict[str, Any]:
-        q1, q2, dq1, dq2 = self._x.tolist()
+        _, _, dq1, dq2 = self._x.tolist()
         e1 = abs(dq1) - self._dq_max_1
         e2 = abs(dq2) - self._dq_max_2
         e1 = e1 if e1 > 0 else 0.0
@@ -179,13 +179,11 @@ class PendubotEnv(ModelEnv):
             "dq_max": self.dq_max.copy(),
             "velocity_violation": np.array([e1, e2]),
             "velocity_limit_exceeded": e1 > 0 or e2 > 0,
-            "upright": abs(wrap_angle(q1)) < 0.1 and abs(wrap_angle(q2)) < 0.1,
+            "upright": Pendubot.is_upright(self._x),
         }
 
-    @staticmethod
-    def is_upright(x: np.ndarray, tol: float = 0.1) -> bool:
-        """Both links within ``tol`` rad of up-up (angles wrapped)."""
-        return bool(abs(wrap_angle(x[0])) < tol and abs(wrap_angle(x[1])) < tol)
+    #: :meth:`Pendubot.is_upright`: both links within ``tol`` (0.1) rad of up-up, wrapped.
+    is_upright = staticmethod(Pendubot.is_upright)
 
     # ---------------------------------------------------------------- rendering
     #: Frame size [px] of ``render()``.

@@ -17,7 +17,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model, StateLimits
+from nmpc_gym.models.base import Model, StateLimits, wrap_angle
 
 __all__ = ["Pendubot", "PendubotObservation", "PendubotParams"]
 
@@ -167,6 +167,22 @@ class Pendubot(Model):
     def down_down(self) -> np.ndarray:
         """Stable equilibrium, both links hanging: ``(-pi, 0, 0, 0)``."""
         return np.array([-np.pi, 0.0, 0.0, 0.0])
+
+    @staticmethod
+    def is_upright(x: Sequence[float] | np.ndarray, tol: float = 0.1) -> Any:
+        """Whether both links are within ``tol`` rad of up-up (wrapped angles, strict ``<``).
+
+        The goal test of chapter 4 (``tol`` = 0.1 rad); the env's ``info["upright"]`` and
+        the swing-up success test (``nmpc_gym.evaluation``) use it. ``x``: one state
+        ``(4,)`` (returns a ``bool``) or rows of states ``(T, 4)`` (a ``bool`` array).
+
+        >>> Pendubot.is_upright([2 * np.pi + 0.05, -0.05, 9.0, 9.0])
+        True
+        """
+        a = np.asarray(x, dtype=float)
+        if a.ndim == 1:
+            return abs(wrap_angle(float(a[0]))) < tol and abs(wrap_angle(float(a[1]))) < tol
+        return np.all(np.abs(wrap_angle(a[..., :2])) < tol, axis=-1)
 
     def equilibrium(self, which: str = "up-up") -> tuple[np.ndarray, np.ndarray]:
         """``(x_eq, u_eq)`` for ``"up-up"`` or ``"down-down"`` (zero torque for both)."""

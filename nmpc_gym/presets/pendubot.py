@@ -144,5 +144,10 @@ class PendubotPreset(Preset):
         """:func:`pendubot_switch` (the LQR's entry/exit boxes)."""
         return pendubot_switch()
 
+    def upright(self, x: Sequence[float] | np.ndarray, tol: float = 0.1) -> Any:
+        """The goal test of the swing-up: :meth:`Pendubot.is_upright` (both wrapped angles
+        within ``tol`` rad of up-up; a ``bool``, or a ``bool`` array for rows ``(T, 4)``)."""
+        return Pendubot.is_upright(x, tol)
+
 
 register_preset(Pendubot, PendubotPreset())
