@@ -25,9 +25,10 @@ gym.register_envs(nmpc_gym)
 
 def _demo_action(env: gym.Env) -> np.ndarray:
     model = env.unwrapped.model
-    if hasattr(model, "hover"):
-        return np.asarray(model.hover()[1], dtype=np.float32)
-    return np.full(model.nu, 0.25 * float(model.u_max[0]), dtype=np.float32)
+    u_eq = model.equilibrium()[1]
+    # the input of the operating point (hover), or a quarter torque where that is zero
+    u = u_eq if np.any(u_eq) else 0.25 * model.u_max
+    return np.asarray(u, dtype=np.float32)
 
 
 def _fmt(values: Sequence[float]) -> str:

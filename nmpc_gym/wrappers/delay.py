@@ -122,12 +122,8 @@ class CommunicationDelay(gym.Wrapper):
         self.measurement_delay = float(measurement_delay)
         self.jitter = float(jitter)
         model = base.model
-        if initial_action is None:
-            if hasattr(model, "hover"):
-                initial_action = model.hover()[1]
-            else:
-                sp = env.action_space
-                initial_action = np.clip(np.zeros(sp.shape), sp.low, sp.high)
+        if initial_action is None:  # the input that holds the robot's operating point
+            initial_action = model.equilibrium()[1]
         self.initial_action = np.asarray(initial_action, dtype=np.float64).reshape(model.nu)
         self._seed = seed
         self._rng = np.random.default_rng(seed)
