@@ -25,7 +25,7 @@ __all__ = ["CommunicationDelay"]
 _EPS = 1e-9
 
 
-class CommunicationDelay(gym.Wrapper):
+class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Delay the measurements and the actuation of an ``nmpc_gym`` environment.
 
     * **Actuation delay** ``tau_2`` (a whole number of control periods ``a``): the
@@ -92,7 +92,12 @@ class CommunicationDelay(gym.Wrapper):
         initial_action: Any = None,
         seed: int | None = None,
     ) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, measurement_delay=measurement_delay, actuation_delay=actuation_delay,
+            jitter=jitter, initial_action=None if initial_action is None else list(initial_action),
+            seed=seed,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
         base = env.unwrapped
         for attr in ("model", "plant", "dt", "substeps"):
             if not hasattr(base, attr):
