@@ -6,9 +6,6 @@ Each subcommand imports its module lazily, so ``nmpc-gym --help`` is instant.
 from __future__ import annotations
 
 import argparse
-import runpy
-import sys
-from pathlib import Path
 
 __all__ = ["main"]
 
@@ -33,19 +30,10 @@ def _swingup(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def _bench(args: argparse.Namespace, rest: list[str]) -> int:
-    root = Path(__file__).resolve().parent.parent / "benchmarks"
-    script = root / f"{args.name}.py"
-    if not script.exists():
-        avail = sorted(p.stem for p in root.glob("*.py")) if root.exists() else []
-        print(
-            f"nmpc-gym bench: no benchmark {args.name!r} (looked in {root}); available: {avail}. "
-            "Benchmarks live in the source checkout's benchmarks/ folder.",
-            file=sys.stderr,
-        )
-        return 2
-    sys.argv = [str(script), *rest]
-    runpy.run_path(str(script), run_name="__main__")
-    return 0
+    import importlib
+
+    module = importlib.import_module(f"nmpc_gym.benchmarks.{args.name}")
+    return int(module.main(rest, prog=f"nmpc-gym bench {args.name}") or 0)
 
 
 def _crazyflie(args: argparse.Namespace, rest: list[str]) -> int:
@@ -89,10 +77,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=_crazyflie)
 
+    from nmpc_gym.benchmarks import BENCHMARKS
+
     p = sub.add_parser(
-        "bench", help="run a benchmark script from benchmarks/ (envs, rti, ...)", add_help=False
+        "bench",
+        help="benchmarks shipped with the package (" + ", ".join(BENCHMARKS) + ")",
+        description="Run a benchmark in this process (options: `nmpc-gym bench NAME --help`).",
     )
-    p.add_argument("name")
+    bench = p.add_subparsers(dest="name", required=True, metavar="NAME")
+    for name, summary in BENCHMARKS.items():  # options parsed by the benchmark's main()
+        bench.add_parser(name, help=summary, add_help=False)
     p.set_defaults(func=_bench, forward=True)
 
     args, rest = parser.parse_known_args(argv)

@@ -15,8 +15,8 @@ trials), and the ratio of steps per second to Acrobot-v1 measured in the same ru
 
 Usage::
 
-    python benchmarks/envs.py                      # default: 7 trials x 5000 steps
-    python benchmarks/envs.py --trials 11 --steps 20000 --json results/envs.json
+    nmpc-gym bench envs                      # default: 7 trials x 5000 steps
+    nmpc-gym bench envs --trials 11 --steps 20000 --json results/envs.json
 """
 
 from __future__ import annotations
@@ -34,9 +34,9 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym.envs.registration import ENV_IDS
+from nmpc_gym._registration import ENV_IDS
 
-gym.register_envs(nmpc_gym)
+__all__ = ["BASELINE", "DEFAULT_ENVS", "bench_env", "main"]
 
 BASELINE = "Acrobot-v1"
 DEFAULT_ENVS = [BASELINE, "Pendulum-v1", *ENV_IDS]
@@ -97,9 +97,12 @@ def bench_env(env_id: str, steps: int, trials: int, seed: int = 0) -> dict:
     }
 
 
-def main(argv: Sequence[str] | None = None) -> list[dict]:
+def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+    """Command-line entry point (``nmpc-gym bench envs``)."""
     parser = argparse.ArgumentParser(
-        description="Steps per second of the nmpc_gym envs vs Gymnasium baselines."
+        prog=prog or "python -m nmpc_gym.benchmarks.envs",
+        description="Steps per second of the nmpc_gym envs vs Gymnasium baselines "
+        "(ratio against Acrobot-v1 measured in the same run).",
     )
     parser.add_argument("--steps", type=int, default=5000, help="steps per trial (default 5000)")
     parser.add_argument("--trials", type=int, default=7, help="timed trials per env (default 7)")
@@ -113,6 +116,7 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
     if args.steps < 1 or args.trials < 1:
         parser.error("--steps and --trials must be >= 1")
     env_ids = list(dict.fromkeys([BASELINE, *args.envs]))
+    gym.register_envs(nmpc_gym)
 
     results = []
     for k, env_id in enumerate(env_ids, 1):
@@ -153,8 +157,8 @@ def main(argv: Sequence[str] | None = None) -> list[dict]:
         }
         args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
         print(f"wrote {args.json}", file=sys.stderr)
-    return results
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """Benchmark: cost of a reference-policy rollout, numpy/CasADi vs SB3 ``predict``.
 
-``python -m nmpc_gym.policies.benchmark [--policy pendubot-ddpg] [--n-steps 10] [--dt 0.002]``
+``nmpc-gym bench rollout [--policy pendubot-ddpg] [--n-steps 10] [--dt 0.002]``
 prints the median (and p10) time per call of
 
 * one SB3 ``predict(deterministic=True)`` (the baseline) and a ``n_steps`` rollout
@@ -87,16 +87,17 @@ def benchmark_rollout(
     return res
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Command-line entry point."""
+def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
+    """Command-line entry point (``nmpc-gym bench rollout``)."""
     p = argparse.ArgumentParser(
-        prog="python -m nmpc_gym.policies.benchmark", description=__doc__.splitlines()[0]
+        prog=prog or "python -m nmpc_gym.benchmarks.rollout",
+        description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--policy", default="pendubot-ddpg")
-    p.add_argument("--n-steps", type=int, default=10)
-    p.add_argument("--dt", type=float, default=0.002)
-    p.add_argument("--number", type=int, default=200)
-    p.add_argument("--repeat", type=int, default=25)
+    p.add_argument("--policy", default="pendubot-ddpg", help="shipped policy (default %(default)s)")
+    p.add_argument("--n-steps", type=int, default=10, help="rollout length (default %(default)s)")
+    p.add_argument("--dt", type=float, default=0.002, help="rollout step [s] (default %(default)s)")
+    p.add_argument("--number", type=int, default=200, help="calls per timing (default %(default)s)")
+    p.add_argument("--repeat", type=int, default=25, help="timings per row (default %(default)s)")
     p.add_argument("--json", default=None, help="write the results to this JSON file")
     a = p.parse_args(argv)
     res = benchmark_rollout(a.policy, a.n_steps, a.dt, a.number, a.repeat)

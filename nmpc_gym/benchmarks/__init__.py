@@ -1,0 +1,23 @@
+"""Benchmarks shipped with the package, run by ``nmpc-gym bench <name>``.
+
+Each module has ``main(argv, prog=None)`` and prints medians / 99th percentiles with a
+ratio against a baseline measured in the same process:
+
+* ``rti`` — RTI step times per QP backend (Pendubot OCP (4.1), Crazyflie OCP (5.1)),
+  baseline: a converged IPOPT solve of the same OCP;
+* ``envs`` — env steps per second, baseline: Gymnasium's Acrobot-v1;
+* ``rollout`` — reference-policy rollouts (numpy, CasADi, compiled), baseline: SB3 ``predict``.
+
+Importing this package (or ``nmpc-gym --help``) loads none of them.
+"""
+
+from __future__ import annotations
+
+__all__ = ["BENCHMARKS"]
+
+#: ``name -> one-line summary`` (the modules themselves are imported on demand)
+BENCHMARKS: dict[str, str] = {
+    "rti": "RTI step median/p99 per QP backend and horizon vs a converged IPOPT solve",
+    "envs": "env steps per second (gym.make-wrapped) vs Gymnasium's Acrobot-v1",
+    "rollout": "reference-policy rollout time (numpy/CasADi/compiled) vs SB3 predict",
+}
