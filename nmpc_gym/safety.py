@@ -74,7 +74,8 @@ def filter_ocp(
     shooting interval, so the shifted solution is an exact warm start) and each interval
     is integrated with the loop plant's own ERK4 sub-step (``steps = substeps``: the
     filter predicts with bit-for-bit the env's step map). A different ``dt`` keeps the
-    plant's integration step, ``steps = ceil(dt / (period / substeps))``. ``N``, weights
+    plant's integration step, ``steps = ceil(max(dt) / (period / substeps))`` (``dt`` may
+    be an array of ``N`` interval lengths, a non-uniform grid). ``N``, weights
     and penalties come from the robot's preset (:func:`nmpc_gym.presets.preset_for`),
     the limits from the model's parameters; ``options`` override any of them.
     """
@@ -84,7 +85,7 @@ def filter_ocp(
         dt, default_steps = float(period), int(substeps)
     else:
         h = float(period) / int(substeps)
-        default_steps = max(1, math.ceil(float(dt) / h - 1e-9))
+        default_steps = max(1, math.ceil(float(np.max(dt)) / h - 1e-9))
     return preset_for(model).ocp(
         model, dt=dt, steps=default_steps if steps is None else steps, **options
     )
@@ -250,7 +251,7 @@ class SafetyFilter:
         if not np.all(np.isfinite(applied)):  # never hand NaN to the plant
             u0 = self._U[0] if np.all(np.isfinite(self._U[0])) else np.zeros(self.model.nu)
             applied, fallback = np.clip(u0, self._lbu, self._ubu), True
-        proposed = self._U[0].copy()
+        proposed = self._U[0].copy() if a is None else a
         t2 = time.perf_counter()
         report: FilterReport = {
             "proposed": proposed,
@@ -306,8 +307,10 @@ class SafetyFilter:
     def _rollout_hold(self, x: np.ndarray, a: np.ndarray) -> None:
         """Reference = the model driven by the proposed input held over the horizon.
 
-        The input reference is the proposal itself; the state reference is what the
-        robot would do with it, i.e. with the proposal saturated by the actuator.
+        The proposal enters as the actuator would apply it, saturated to the hard input
+        bounds: the input reference is ``sat(a)`` and the state reference the motion it
+        causes. An unsaturated reference (a proposal of 1e3 N m) would make the input
+        tracking term outweigh any finite slack penalty.
         """
         X, U = self._X, self._U
         X[0] = x
@@ -317,7 +320,6 @@ class SafetyFilter:
         else:
             for k, sim in enumerate(self._sims):
                 X[k + 1] = sim(X[k], U[k])[0]
-        U[:] = a
 
     def _rollout_policy(self, x: np.ndarray) -> None:
         """Reference = the policy rolled out on the model (ERK4) from ``x``."""

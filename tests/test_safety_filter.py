@@ -470,3 +470,23 @@ def test_registered_filtered_ids_use_the_presets_settings():
         assert f.warm_start == "shift"
     with pytest.raises(ValueError, match="unknown preset"):
         gym.make("nmpc_gym/PendubotFiltered-v0", preset="nope")
+
+
+def test_proposal_amplitude_beyond_the_actuator_changes_nothing():
+    """The proposal enters the OCP saturated, as the actuator would apply it: a 1e3 N m
+    proposal is filtered exactly like a u_max one (before, its unsaturated input reference
+    outweighed the slack penalty and the velocity limits gave way by 20-56 rad/s)."""
+
+    def run(amplitude):
+        f = make()
+        f.reset(seed=11)
+        out = []
+        for k in range(400):
+            _, _, _, _, info = f.step([amplitude if (k // 25) % 2 == 0 else -amplitude])
+            out.append(info["applied_action"][0])
+            assert info["safety_filter"]["proposed"][0] == pytest.approx(
+                amplitude if (k // 25) % 2 == 0 else -amplitude
+            )
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(1e3), run(U_MAX))
