@@ -900,6 +900,3 @@ def _stack(buf: np.ndarray, N: int, rows: int, cols: int) -> np.ndarray:
 
 def _mat(buf: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return buf.reshape(rows, cols, order="F")
-
-
-warnings.filterwarnings("default", category=RuntimeWarning, module="nmpc_gym")
