@@ -8,7 +8,9 @@ import pytest
 
 import nmpc_gym
 from nmpc_gym.envs import PendubotEnv
+from nmpc_gym.evaluation import evaluate_swingup
 from nmpc_gym.models import Crazyflie, Pendubot, euler_to_quat
+from nmpc_gym.models.pendubot import PendubotObservation
 from nmpc_gym.policies import (
     LQR,
     CallablePolicy,
@@ -20,10 +22,8 @@ from nmpc_gym.policies import (
     load_policy,
     policy_card,
 )
-from nmpc_gym.models.pendubot import PendubotObservation
 from nmpc_gym.policies.lqr import quaternion_state_map
 from nmpc_gym.presets.pendubot import pendubot_lqr, pendubot_switch
-from nmpc_gym.train.evaluation import evaluate_swingup
 
 gym.register_envs(nmpc_gym)
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 import nmpc_gym
-from nmpc_gym.train import DDPGConfig, evaluate_swingup, make_train_env, swingup_metrics, train_ddpg
+from nmpc_gym.evaluation import SwingUpEvaluation, evaluate_swingup, swingup_metrics
+from nmpc_gym.train import DDPGConfig, make_train_env, train_ddpg
 from nmpc_gym.train.cli import build_parser, config_from_args, main
 from nmpc_gym.train.ddpg import _selection_key
-from nmpc_gym.train.evaluation import SwingUpEvaluation
 
 gym.register_envs(nmpc_gym)
 
@@ -48,7 +48,7 @@ def test_swingup_metrics_success_and_time():
 def test_swingup_metrics_peaks_and_violations():
     x = _traj(1.0, 4.0)
     x[10, 2], x[20, 3] = -9.0, 6.5
-    m = swingup_metrics(x, 0.02, dq_max=(7.8, 5.0))
+    m = swingup_metrics(x, 0.02)  # the default Pendubot's limits (7.8, 5)
     assert m["peak_dq1"] == 9.0 and m["peak_dq2"] == 6.5
     assert m["max_violation_dq1"] == pytest.approx(1.2) and m["max_violation_dq2"] == pytest.approx(
         1.5
