@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import math
+from fractions import Fraction
+
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.spatial.transform import Rotation
 
 from nmpc_gym.models import (
     Crazyflie,
@@ -13,9 +19,11 @@ from nmpc_gym.models import (
     MikroKopterParams,
     Pendubot,
     PendubotParams,
+    erk4,
     euler_to_quat,
     quat_to_euler,
 )
+from nmpc_gym.models.base import ERK4_STABILITY_REAL
 from nmpc_gym.models.quadrotor import rotation_matrix_euler, rotation_matrix_quat
 
 MODELS = [Pendubot, Crazyflie, MikroKopter]
@@ -277,3 +285,195 @@ def test_params_type_checked_and_inputs_validated():
         m.xdot([0.0, np.nan, 0.0, 0.0], [0.0])
     with pytest.raises(ValueError):
         m.discretize(-0.1)
+
+
+# ----------------------------------------------------------------------------- ERK4 stability
+def test_erk4_real_stability_constant():
+    """``ERK4_STABILITY_REAL``: the root of |R(z)| = 1 on the negative real axis."""
+    c = ERK4_STABILITY_REAL
+    R = np.polynomial.Polynomial([1, 1, 1 / 2, 1 / 6, 1 / 24])  # ERK4 stability function
+    assert R(-c) == pytest.approx(1.0, abs=2e-15)
+    roots = np.roots([1, 4, 12, 24])  # R(z) = 1, z != 0:  z^3 + 4 z^2 + 12 z + 24 = 0
+    real = roots[np.abs(roots.imag) < 1e-12].real
+    assert real.size == 1 and -real[0] == pytest.approx(c, rel=1e-15)
+
+    # c is the root to the last bit: the cubic changes sign between c's float neighbours
+    # (exact rational arithmetic).
+    def cubic(z):
+        z = Fraction(z)
+        return z**3 + 4 * z**2 + 12 * z + 24
+
+    lo, hi = math.nextafter(c, 0.0), math.nextafter(c, math.inf)
+    assert cubic(-lo) > 0 > cubic(-hi)
+    assert abs(cubic(-c)) <= min(abs(cubic(-lo)), abs(cubic(-hi)))
+    # Stable just inside, unstable just outside, and the only boundary on the real axis
+    # (R never reaches -1 there: its minimum is ~0.27).
+    assert abs(R(-c * (1 - 1e-9))) < 1 < abs(R(-c * (1 + 1e-9)))
+    z = np.linspace(-c, 0, 100001)[1:-1]
+    assert np.all(np.abs(R(z)) < 1) and R(z).min() > 0.27
+    # ... and ERK4 itself (models.base.erk4) on xdot = -x at h = 0.999 c / 1.001 c.
+    x, u, h = ca.SX.sym("x"), ca.SX.sym("u"), ca.SX.sym("h")
+    f = ca.Function("f", [x, u], [-x])
+    step = ca.Function("F", [x, h], [erk4(f, x, u, h)])
+    for scale, grows in ((0.999, False), (1.001, True)):
+        y = 1.0
+        for _ in range(2000):
+            y = float(step(y, scale * c))
+        assert (abs(y) > 1) == grows
+
+
+# ----------------------------------------------------------------------------- parametric form
+def _random_params(cls, rng, friction=True):
+    """Every dynamics parameter scaled by U(0.5, 1.5); Pendubot friction on or off."""
+    nom = cls.params_cls()
+    ch = {n: getattr(nom, n) * rng.uniform(0.5, 1.5) for n in cls.param_names}
+    if cls is Pendubot:
+        ch.update(
+            {n: rng.uniform(0.0, 0.02) if friction else 0.0 for n in ("b1", "b2", "fc1", "fc2")}
+        )
+    return dataclasses.replace(nom, **ch)
+
+
+@pytest.mark.parametrize("cls", MODELS)
+def test_parametric_form_equals_a_fresh_model_bit_for_bit(cls):
+    nominal = cls()
+    rng = np.random.default_rng(5)
+    for trial in range(4):
+        params = _random_params(cls, rng, friction=trial % 2 == 0)
+        fresh = cls(params)  # a model built (numbers folded in) with these parameters
+        p = nominal.param_vector(params)
+        np.testing.assert_array_equal(p, [getattr(params, n) for n in cls.param_names])
+        zeros = [n for n, v in zip(cls.param_names, p, strict=True) if v == 0]
+        sims = [nominal.simulator_p(0.015, 3, params), nominal.simulator_p(0.015, 3, params, zeros)]
+        for _ in range(10):
+            x, u = _random_point(fresh, rng)
+            np.testing.assert_array_equal(
+                np.array(nominal.f_p(x, u, p)).ravel(), np.array(fresh.f(x, u)).ravel()
+            )
+            expected = np.array(fresh.discretize(0.015, 3)(x, u)).ravel()
+            for sim in sims:  # p was preset from params; only x and u are passed
+                sim.args[0][:] = x
+                sim.args[1][:] = u
+                np.testing.assert_array_equal(sim.eval()[0], expected)
+    # one class-level build, shared by all instances
+    assert cls(params).discretize_p(0.015, 3) is nominal.discretize_p(0.015, 3)
+
+
+def test_parametric_friction_is_exactly_zero_when_absent():
+    """The numeric build leaves Coulomb friction out for fc = 0; the parametric one keeps
+    ``fc tanh(dq / eps)`` with fc a symbol, which is exactly 0 there."""
+    m = Pendubot()
+    assert "tanh" not in str(m.f_expl_expr) and "tanh" in str(m.f_p(m.x, m.u, ca.SX.sym("p", 14)))
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        x, u = _random_point(m, rng)
+        np.testing.assert_array_equal(np.array(m.f_p(x, u, m.param_vector())).ravel(), _f(m, x, u))
+
+
+def test_param_names_must_cover_the_fields_build_reads():
+    class Incomplete(Pendubot):
+        param_names = tuple(n for n in Pendubot.param_names if n != "g")
+
+    m = Incomplete()  # the numeric build reads numbers, fine
+    with pytest.raises(AttributeError, match=r"'g'.*param_names"):
+        m.f_p  # noqa: B018
+    # limits and render-only fields are not dynamics parameters
+    assert not {"u_max", "dq_max", "l2"} & set(Pendubot.param_names)
+    assert "omega_max" not in Crazyflie.param_names
+    assert not {"tau_max", "omega_max"} & set(MikroKopter.param_names)
+    with pytest.raises(ValueError, match="not in param_names"):
+        Pendubot().discretize_p(0.01, 1, zeros=["u_max"])
+
+
+def test_a_robot_with_the_older_build_has_no_parametric_form():
+    class Legacy(Pendubot):
+        def _build(self, x, u):  # reads self.params
+            return Pendubot._build(self, x, u, self.params)
+
+    m = Legacy(m2=0.1)
+    assert not m.has_parametric_form and Pendubot().has_parametric_form
+    np.testing.assert_array_equal(
+        _f(m, m.up_up + 0.1, [0.2]), _f(Pendubot(m2=0.1), m.up_up + 0.1, [0.2])
+    )
+    with pytest.raises(TypeError, match="no parametric form"):
+        m.discretize_p(0.01)
+
+
+# ----------------------------------------------------------------------------- attitude
+def test_rotation_evaluators_equal_the_casadi_matrices():
+    """The models' numpy evaluators vs ``rotation_matrix_*`` (the matrices of the dynamics)
+    and an independent construction (scipy), at random attitudes."""
+    rng = np.random.default_rng(21)
+    cf, mk = Crazyflie(), MikroKopter()
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        x = np.zeros(13)
+        x[3:7] = q
+        S = np.array(rotation_matrix_quat(q))  # inertial -> body, eq. (3.12)
+        R = cf.body_to_inertial_numpy(x)
+        np.testing.assert_allclose(R, S.T, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(R, np.array(cf.body_to_inertial(x)), rtol=0, atol=0)
+        np.testing.assert_allclose(R, Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix(), atol=1e-15)
+        assert cf.up_z_numpy(x) == pytest.approx(S[2, 2], abs=1e-15)
+        x[3:7] *= 1.3  # the attitude of a non-unit quaternion is that of q / |q|
+        np.testing.assert_allclose(cf.body_to_inertial_numpy(x), S.T, atol=1e-15)
+
+        gamma = rng.uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi])
+        x = np.zeros(16)
+        x[3:6] = gamma
+        R = mk.body_to_inertial_numpy(x)
+        np.testing.assert_array_equal(R, np.array(rotation_matrix_euler(gamma)))
+        scipy_R = Rotation.from_euler("ZYX", gamma[::-1]).as_matrix()  # R_z(psi) R_y R_x(phi)
+        np.testing.assert_allclose(R, scipy_R, atol=1e-15)
+        assert mk.up_z_numpy(x) == R[2, 2] == pytest.approx(np.cos(gamma[0]) * np.cos(gamma[1]))
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-15)
+
+
+# ----------------------------------------------------------------------------- stiff modes
+def test_rotor_eigenvalues_match_a_numerical_jacobian():
+    rng = np.random.default_rng(13)
+    for params in (MikroKopterParams(), _random_params(MikroKopter, rng)):
+        m = MikroKopter(params)
+        x, u = _random_point(m, rng)
+        omega = x[12:16]
+        h = 1e-7
+        A = np.column_stack(
+            [(_f(m, x + h * e, u) - _f(m, x - h * e, u)) / (2 * h) for e in np.eye(m.nx)]
+        )
+        # the rotor rows couple to nothing but their own speed: block-triangular A, so the
+        # diagonal of the rotor block are eigenvalues of A
+        np.testing.assert_array_equal(A[12:16, :12], 0.0)
+        np.testing.assert_allclose(A[12:16, 12:16], np.diag(np.diag(A)[12:16]), atol=1e-6)
+        lam = m.rotor_eigenvalues(omega)
+        np.testing.assert_allclose(lam, np.diag(A)[12:16], rtol=1e-7)
+        np.testing.assert_allclose(
+            lam, MikroKopter().rotor_eigenvalues(omega, params), rtol=0, atol=0
+        )
+        # closed form of (3.31) with drag C_D Omega |Omega|
+        p = m.params
+        np.testing.assert_allclose(lam, -(2 * p.C_D * np.abs(omega) + p.D) / p.J_m, rtol=1e-14)
+        # the largest stable ERK4 step is set by the fastest rotor mode
+        lam_max = m.rotor_eigenvalues(p.omega_max)[0]
+        assert m.max_stable_step() == pytest.approx(ERK4_STABILITY_REAL / -lam_max, rel=1e-15)
+        assert m.max_stable_step(omega=omega) == pytest.approx(
+            ERK4_STABILITY_REAL / np.abs(lam).max(), rel=1e-15
+        )
+        assert m.rotor_time_constant == pytest.approx(
+            -1 / m.rotor_eigenvalues(m.hover_speed)[0], rel=1e-15
+        )
+
+
+def test_crazyflie_max_stable_step_from_the_norm_correction_eigenvalue():
+    for k in (1.0, 40.0):
+        m = Crazyflie(quat_gain=k)
+        x, u = m.hover()
+        x[3:7] = euler_to_quat(0.3, -0.2, 0.5)
+        h = 1e-7
+        A = np.column_stack(
+            [(_f(m, x + h * e, u) - _f(m, x - h * e, u)) / (2 * h) for e in np.eye(m.nx)]
+        )
+        lam = np.linalg.eigvals(A[3:7, 3:7]).real  # zero rates: only the correction term
+        assert lam.min() == pytest.approx(-2 * k, rel=1e-6)
+        assert m.max_stable_step() == pytest.approx(ERK4_STABILITY_REAL / (2 * k), rel=1e-15)
+    assert Crazyflie(quat_gain=0.0).max_stable_step() == np.inf

@@ -10,7 +10,19 @@ this base class derives
 * :meth:`Model.jacobians` / :meth:`Model.discrete_jacobians`: continuous and
   discrete Jacobians, built symbolically once;
 * :meth:`Model.simulator`: a :class:`~nmpc_gym._casadi.BufferedFunction` of ``F``
-  for sub-microsecond calls from numpy (used by the environments).
+  for sub-microsecond calls from numpy.
+
+The same ``_build`` also yields the *parametric* form, with the dynamics parameters
+as a CasADi input ``p`` instead of numbers (:attr:`Model.param_names` lists them,
+:meth:`Model.param_vector` fills ``p`` from a parameter dataclass):
+
+* :attr:`Model.f_p`: ``(x, u, p) -> xdot``;
+* :meth:`Model.discretize_p` / :meth:`Model.simulator_p`: the ERK4 map ``F(x, u, p)``
+  and a buffered evaluation of it (the environments simulate through it, so domain
+  randomisation changes ``p``, not the CasADi graph).
+
+These are built once per robot class, not per instance. Their numbers equal those of
+a model built with the same parameters up to rounding (tested to 1e-15 relative).
 
 Nothing downstream (environments, NMPC, LQR, rollouts) writes the equations again.
 """
@@ -18,10 +30,11 @@ Nothing downstream (environments, NMPC, LQR, rollouts) writes the equations agai
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
-from functools import cached_property
+from collections.abc import Iterable, Mapping, Sequence
+from functools import cache, cached_property
 from typing import Any, ClassVar
 
 import casadi as ca
@@ -29,9 +42,23 @@ import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
 
-__all__ = ["Model", "StateLimits", "erk4", "wrap_angle"]
+__all__ = [
+    "ERK4_STABILITY_REAL",
+    "Model",
+    "StateLimits",
+    "SymbolicParams",
+    "erk4",
+    "is_symbolic",
+    "wrap_angle",
+]
 
 _TWO_PI = 2.0 * math.pi
+
+#: ERK4's stability limit on the negative real axis: ``lambda h`` real is stable iff
+#: ``-ERK4_STABILITY_REAL <= lambda h <= 0``. It is the real root ``z = -2.78529...`` of
+#: ``|R(z)| = 1`` with ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``; there ``R(z) = +1``, so
+#: ``z^3 + 4 z^2 + 12 z + 24 = 0`` (``R`` stays above 0.27 on the real axis, never -1).
+ERK4_STABILITY_REAL = 2.785293563405282
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -76,29 +103,97 @@ class StateLimits:
         return np.maximum(np.maximum(np.asarray(self.lb) - z, z - np.asarray(self.ub)), 0.0)
 
 
-def erk4(f: ca.Function, x: ca.SX, u: ca.SX, dt: float | ca.SX, steps: int = 1) -> ca.SX:
+def erk4(
+    f: ca.Function,
+    x: ca.SX,
+    u: ca.SX,
+    dt: float | ca.SX,
+    steps: int = 1,
+    p: ca.SX | None = None,
+) -> ca.SX:
     """Classic explicit Runge-Kutta 4 with ``steps`` equal sub-steps over ``dt``.
 
     Args:
-        f: continuous dynamics ``(x, u) -> xdot``.
+        f: continuous dynamics ``(x, u) -> xdot``, or ``(x, u, p) -> xdot`` with ``p``.
         x: state expression at the start of the interval.
         u: input, held constant over the interval (zero-order hold).
         dt: interval length in seconds (number or symbol).
         steps: number of equal sub-steps (>= 1).
+        p: parameters passed as ``f``'s third argument, held constant (``None``: ``f``
+            takes two arguments).
 
     Returns:
         The state expression at the end of the interval.
     """
     if int(steps) != steps or steps < 1:
         raise ValueError(f"erk4: steps must be a positive integer, got {steps!r}")
+    rhs = f if p is None else (lambda x_, u_: f(x_, u_, p))
     h = dt / steps
     for _ in range(int(steps)):
-        k1 = f(x, u)
-        k2 = f(x + h / 2 * k1, u)
-        k3 = f(x + h / 2 * k2, u)
-        k4 = f(x + h * k3, u)
+        k1 = rhs(x, u)
+        k2 = rhs(x + h / 2 * k1, u)
+        k3 = rhs(x + h / 2 * k2, u)
+        k4 = rhs(x + h * k3, u)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
+
+
+class SymbolicParams:
+    """Stand-in for a parameter dataclass inside :meth:`Model._build`: each dynamics
+    parameter (``param_names``) is the matching SX element of the parameter vector ``p``.
+
+    Reading any other field raises ``AttributeError``: a field that ``_build`` uses
+    must be listed in ``param_names`` (the parametric build is how that is checked).
+    """
+
+    def __init__(
+        self, owner: str, names: Sequence[str], p: ca.SX, zeros: frozenset[str] = frozenset()
+    ) -> None:
+        self._owner = owner
+        self._index = {n: i for i, n in enumerate(names)}
+        self._p = p
+        self._zeros = zeros
+
+    def __getattr__(self, name: str) -> ca.SX | float:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if name in self._zeros:
+            return 0.0
+        try:
+            return self._p[self._index[name]]
+        except KeyError:
+            raise AttributeError(
+                f"{self._owner}._build reads {name!r}, which is not in {self._owner}.param_names "
+                f"{tuple(self._index)}: add it there (or keep it out of the dynamics)"
+            ) from None
+
+
+def is_symbolic(v: Any) -> bool:
+    """True for CasADi symbols/expressions (the parametric build), False for numbers."""
+    return isinstance(v, ca.SX | ca.MX)
+
+
+@dataclasses.dataclass
+class _Parametric:
+    """The parametric functions of one robot class (built once, shared by its instances)."""
+
+    x: ca.SX
+    u: ca.SX
+    p: ca.SX
+    expr: ca.SX
+    f_p: ca.Function
+    F: dict[tuple[float, int], ca.Function] = dataclasses.field(default_factory=dict)
+
+
+_PARAMETRIC: dict[tuple[type, frozenset[str]], _Parametric] = {}
+
+_cse = getattr(ca, "cse", lambda e: e)  # merges the copies of p-only terms ERK4 makes
+
+
+@cache
+def _legacy_build(cls: type) -> bool:
+    """Whether ``cls._build`` is the older ``_build(x, u)`` (reads ``self.params``)."""
+    return len(inspect.signature(cls._build).parameters) == 3  # self, x, u
 
 
 class Model(ABC):
@@ -116,6 +211,11 @@ class Model(ABC):
         x, u: the CasADi SX symbols of state and input.
         f_expl_expr: the SX expression of the continuous dynamics (acados naming).
         f: ``casadi.Function("f", [x, u], [xdot], ["x", "u"], ["xdot"])``.
+        param_names: the parameter fields that enter the dynamics, in the order of the
+            parametric form's vector ``p`` (:meth:`param_vector`). Every numeric field
+            that ``_build`` reads must be listed (the parametric build fails otherwise);
+            actuator and operational limits (``u_max``, ``omega_max``, ...) and
+            render-only fields are not in ``p``.
     """
 
     name: ClassVar[str] = "model"
@@ -124,12 +224,16 @@ class Model(ABC):
     state_names: ClassVar[tuple[str, ...]]
     input_names: ClassVar[tuple[str, ...]]
     params_cls: ClassVar[type]
+    param_names: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, params: Any = None, **overrides: Any) -> None:
         self.params = self.make_params(params, **overrides)
         self.x = ca.SX.sym("x", self.nx)
         self.u = ca.SX.sym("u", self.nu)
-        self.f_expl_expr = self._build(self.x, self.u)
+        if _legacy_build(type(self)):
+            self.f_expl_expr = self._build(self.x, self.u)  # type: ignore[call-arg]
+        else:
+            self.f_expl_expr = self._build(self.x, self.u, self.params)
         self.f = ca.Function(
             "f_" + self.name, [self.x, self.u], [self.f_expl_expr], ["x", "u"], ["xdot"]
         )
@@ -166,8 +270,18 @@ class Model(ABC):
 
     # -- to be provided by each robot ------------------------------------------------
     @abstractmethod
-    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        """The continuous dynamics ``xdot`` as an SX expression of ``x`` and ``u``."""
+    def _build(self, x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
+        """The continuous dynamics ``xdot`` as an SX expression of ``x``, ``u`` and ``p``.
+
+        ``p`` is either the parameter dataclass (numbers: the model's own ``f``) or a
+        :class:`SymbolicParams` (SX elements: the parametric ``f_p``); the same code
+        serves both, so it must read parameters from ``p`` only, never ``self.params``.
+        Branches on parameter values need :func:`is_symbolic` (and must then give the
+        same numbers symbolically).
+
+        (A robot may still define the older ``_build(x, u)`` reading ``self.params``; it
+        then has no parametric form, and envs build a model per parameter set.)
+        """
 
     @property
     @abstractmethod
@@ -217,6 +331,106 @@ class Model(ABC):
         if key not in self._sim_cache:
             self._sim_cache[key] = BufferedFunction(self.discretize(dt, steps))
         return self._sim_cache[key]
+
+    # -- parametric form (parameters as a CasADi input) -----------------------------------
+    @property
+    def has_parametric_form(self) -> bool:
+        """False only for robots with the older ``_build(x, u)`` (no ``p``)."""
+        return not _legacy_build(type(self))
+
+    @property
+    def n_params(self) -> int:
+        """Length of the parameter vector ``p`` of the parametric form."""
+        return len(self.param_names)
+
+    def param_vector(self, params: Any = None) -> np.ndarray:
+        """The parameter vector ``p`` (order :attr:`param_names`) of ``params``.
+
+        Args:
+            params: a parameter dataclass of this robot or a mapping of its fields
+                (:meth:`make_params`); ``None``: the model's own :attr:`params`.
+        """
+        if params is None:
+            params = self.params
+        elif type(params) is not self.params_cls:
+            params = self.make_params(params)
+        return np.array([getattr(params, n) for n in self.param_names], dtype=np.float64)
+
+    def _parametric(self, zeros: Iterable[str] = ()) -> _Parametric:
+        cls = type(self)
+        zeros = frozenset(zeros)
+        par = _PARAMETRIC.get((cls, zeros))
+        if par is None:
+            if _legacy_build(cls):
+                raise TypeError(
+                    f"{cls.__name__} has no parametric form: its _build(x, u) reads self.params; "
+                    f"write _build(x, u, p) reading p and list the fields in param_names"
+                )
+            fields = {f.name for f in dataclasses.fields(cls.params_cls)}
+            unknown = [n for n in cls.param_names if n not in fields]
+            if unknown or len(set(cls.param_names)) != len(cls.param_names):
+                raise TypeError(
+                    f"{cls.__name__}.param_names {cls.param_names} must be distinct fields of "
+                    f"{cls.params_cls.__name__} (unknown: {unknown})"
+                )
+            if not zeros <= set(cls.param_names):
+                raise ValueError(
+                    f"{cls.__name__}: zeros {sorted(zeros - set(cls.param_names))} are not in "
+                    f"param_names {cls.param_names}"
+                )
+            x = ca.SX.sym("x", self.nx)
+            u = ca.SX.sym("u", self.nu)
+            p = ca.SX.sym("p", len(cls.param_names))
+            expr = self._build(x, u, SymbolicParams(cls.__name__, cls.param_names, p, zeros))
+            f_p = ca.Function(f"f_{self.name}_p", [x, u, p], [expr], ["x", "u", "p"], ["xdot"])
+            par = _PARAMETRIC[(cls, zeros)] = _Parametric(x, u, p, expr, f_p)
+        return par
+
+    @property
+    def f_p(self) -> ca.Function:
+        """``(x, u, p) -> xdot``: the dynamics with the parameters as an input ``p``.
+
+        Built once per robot class from the same :meth:`_build` as :attr:`f`;
+        ``f_p(x, u, model.param_vector(params))`` equals ``type(model)(params).f(x, u)``.
+        """
+        return self._parametric().f_p
+
+    def discretize_p(self, dt: float, steps: int = 1, zeros: Iterable[str] = ()) -> ca.Function:
+        """ERK4 map ``F(x, u, p) -> x_next`` of :attr:`f_p`: the parametric :meth:`discretize`.
+
+        Args:
+            dt, steps: as for :meth:`discretize`.
+            zeros: parameters built as the number 0 (their entries of ``p`` are then
+                ignored): terms they multiply drop out, like in a model built with them
+                0 (e.g. the Pendubot's friction), which makes the map cheaper. Use it
+                for parameters that stay 0 (the zeros of a :meth:`param_vector`).
+
+        Cached per robot class, ``zeros`` and ``(dt, steps)``.
+        """
+        dt = float(dt)
+        if not np.isfinite(dt) or dt <= 0:
+            raise ValueError(f"{self.name}.discretize_p: dt must be positive and finite, got {dt}")
+        par = self._parametric(zeros)
+        key = (dt, int(steps))
+        if key not in par.F:
+            xn = _cse(erk4(par.f_p, par.x, par.u, dt, steps, p=par.p))
+            par.F[key] = ca.Function(
+                f"F_{self.name}_p", [par.x, par.u, par.p], [xn], ["x", "u", "p"], ["x_next"]
+            )
+        return par.F[key]
+
+    def simulator_p(
+        self, dt: float, steps: int = 1, params: Any = None, zeros: Iterable[str] = ()
+    ) -> BufferedFunction:
+        """A *new* buffered evaluation of :meth:`discretize_p` (its buffers are the caller's).
+
+        ``args[2]`` holds ``p``, preset to :meth:`param_vector` of ``params``; it keeps
+        its value between calls, so ``sim.args[2][:] = p`` once re-parametrises it and
+        ``sim.args[0][:] = x; sim.args[1][:] = u; sim.eval()`` then steps.
+        """
+        sim = BufferedFunction(self.discretize_p(dt, steps, zeros))
+        sim.args[2][:] = self.param_vector(params)
+        return sim
 
     @cached_property
     def jacobians(self) -> ca.Function:

@@ -17,7 +17,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model, StateLimits, wrap_angle
+from nmpc_gym.models.base import Model, StateLimits, is_symbolic, wrap_angle
 
 __all__ = ["Pendubot", "PendubotObservation", "PendubotParams"]
 
@@ -110,9 +110,16 @@ class Pendubot(Model):
     params_cls = PendubotParams
     params: PendubotParams
 
-    def _mass_matrix(self, q2: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+    #: Fields of :class:`PendubotParams` in the parameter vector ``p`` (the dynamics);
+    #: ``l2`` (rendering), ``u_max`` and ``dq_max`` (limits) are not.
+    param_names = (
+        "m1", "l1", "a1", "J1", "m2", "a2", "J2", "Jm", "g",
+        "b1", "b2", "fc1", "fc2", "fc_eps",
+    )  # fmt: skip
+
+    @staticmethod
+    def _mass_matrix(q2: ca.SX, p: Any) -> tuple[ca.SX, ca.SX, ca.SX]:
         """Entries ``(m11, m12, m22)`` of the mass matrix, eq. (3.3)."""
-        p = self.params
         c2 = ca.cos(q2)
         m11 = (
             p.m1 * p.a1**2 + p.m2 * (p.l1**2 + p.a2**2 + 2 * p.l1 * p.a2 * c2) + p.J1 + p.J2 + p.Jm
@@ -121,11 +128,10 @@ class Pendubot(Model):
         m22 = p.m2 * p.a2**2 + p.J2
         return m11, m12, m22
 
-    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        p = self.params
+    def _build(self, x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
         q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
         s2 = ca.sin(q2)
-        m11, m12, m22 = self._mass_matrix(q2)
+        m11, m12, m22 = self._mass_matrix(q2, p)
         # (3.4)
         h = p.m2 * p.l1 * p.a2 * s2
         C1 = -h * dq2**2 - 2 * h * dq1 * dq2
@@ -133,9 +139,10 @@ class Pendubot(Model):
         # (3.5): cos(q + pi/2) = -sin(q)
         G1 = -(p.m1 * p.a1 + p.m2 * p.l1) * p.g * ca.sin(q1) - p.m2 * p.a2 * p.g * ca.sin(q1 + q2)
         G2 = -p.m2 * p.a2 * p.g * ca.sin(q1 + q2)
-        # (3.6) with optional friction
-        fr1 = p.b1 * dq1 + (p.fc1 * ca.tanh(dq1 / p.fc_eps) if p.fc1 > 0 else 0)
-        fr2 = p.b2 * dq2 + (p.fc2 * ca.tanh(dq2 / p.fc_eps) if p.fc2 > 0 else 0)
+        # (3.6) with optional friction; the Coulomb term is left out of a numeric build
+        # with fc = 0, and is exactly 0 there in the parametric one (fc a symbol)
+        fr1 = p.b1 * dq1 + (p.fc1 * ca.tanh(dq1 / p.fc_eps) if _has(p.fc1) else 0)
+        fr2 = p.b2 * dq2 + (p.fc2 * ca.tanh(dq2 / p.fc_eps) if _has(p.fc2) else 0)
         r1 = u[0] - fr1 - C1 - G1
         r2 = -fr2 - C2 - G2
         # (3.7): closed-form inverse of the 2x2 mass matrix
@@ -201,7 +208,7 @@ class Pendubot(Model):
         """
         p = self.params
         q1, q2, dq1, dq2 = self.x[0], self.x[1], self.x[2], self.x[3]
-        m11, m12, m22 = self._mass_matrix(q2)
+        m11, m12, m22 = self._mass_matrix(q2, p)
         T = 0.5 * (m11 * dq1**2 + 2 * m12 * dq1 * dq2 + m22 * dq2**2)
         V = (p.m1 * p.a1 + p.m2 * p.l1) * p.g * ca.cos(q1) + p.m2 * p.a2 * p.g * ca.cos(q1 + q2)
         return ca.Function("energy", [self.x], [T + V], ["x"], ["E"])
@@ -213,6 +220,11 @@ class Pendubot(Model):
         elbow = np.array([-p.l1 * np.sin(q1), p.l1 * np.cos(q1)])
         tip = elbow + np.array([-p.l2 * np.sin(q1 + q2), p.l2 * np.cos(q1 + q2)])
         return np.stack([elbow, tip])
+
+
+def _has(fc: Any) -> bool:
+    """Whether a friction coefficient enters the expression: a symbol or a number > 0."""
+    return is_symbolic(fc) or fc > 0
 
 
 class PendubotObservation:

@@ -21,18 +21,23 @@ Attitude conventions (resolved from the seed, tested in ``tests/test_models.py``
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model, StateLimits
+from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym.models.base import ERK4_STABILITY_REAL, Model, StateLimits
 
 __all__ = [
     "Crazyflie",
     "CrazyflieParams",
     "MikroKopter",
     "MikroKopterParams",
+    "Quadrotor",
     "euler_to_quat",
     "quat_to_euler",
     "rotation_matrix_euler",
@@ -117,10 +122,73 @@ def quat_to_euler(q: np.ndarray) -> np.ndarray:
     return np.array([phi, theta, psi])
 
 
-def _rigid_body_rates(J: tuple[float, float, float], M: ca.SX, omega: ca.SX) -> ca.SX:
+def _rigid_body_rates(J: tuple[Any, Any, Any], M: ca.SX, omega: ca.SX) -> ca.SX:
     """Eq. (3.24): ``omega_dot = J^-1 (M - omega x J omega)`` for diagonal ``J``."""
-    Jv = ca.DM(J)
+    Jv = ca.vertcat(*J)
     return (M - ca.cross(omega, Jv * omega)) / Jv
+
+
+# ----------------------------------------------------------------------------- common
+class Quadrotor(Model):
+    """Attitude helpers shared by the quadrotor models, derived from their own rotation.
+
+    Each model names the body-to-inertial rotation of its attitude state once
+    (:meth:`_attitude_rotation`, built from :func:`rotation_matrix_quat` /
+    :func:`rotation_matrix_euler`); the CasADi functions and the fast numpy
+    evaluators below derive from it, so nothing else writes the matrix again.
+    """
+
+    @staticmethod
+    @abstractmethod
+    def _attitude_rotation(x: ca.SX) -> ca.SX:
+        """Body-to-inertial rotation matrix of the attitude in state ``x`` (SX)."""
+
+    @cached_property
+    def body_to_inertial(self) -> ca.Function:
+        """``(x) -> R``: body-to-inertial rotation of the attitude of state ``x``."""
+        x = ca.SX.sym("x", self.nx)
+        R = self._attitude_rotation(x)
+        return ca.Function(f"R_{self.name}", [x], [R], ["x"], ["R"])
+
+    @cached_property
+    def up_z(self) -> ca.Function:
+        """``(x) -> R[2, 2]``: vertical component of the body z-axis (cosine of the tilt)."""
+        x = ca.SX.sym("x", self.nx)
+        return ca.Function(
+            f"up_z_{self.name}", [x], [self.body_to_inertial(x)[2, 2]], ["x"], ["up_z"]
+        )
+
+    @cached_property
+    def _attitude_buffered(self) -> BufferedFunction:
+        x = ca.SX.sym("x", self.nx)
+        R = self.body_to_inertial(x)
+        return BufferedFunction(ca.Function(f"attitude_{self.name}", [x], [R, R[2, 2]]))
+
+    def body_to_inertial_numpy(self, x: np.ndarray) -> np.ndarray:
+        """:attr:`body_to_inertial` at a numeric state, as a new ``(3, 3)`` array."""
+        fun = self._attitude_buffered
+        fun.args[0][:] = x
+        return fun.eval()[0].copy()
+
+    def up_z_numpy(self, x: np.ndarray) -> float:
+        """:attr:`up_z` at a numeric state, as a float."""
+        fun = self._attitude_buffered
+        fun.args[0][:] = x
+        return fun.eval()[1].item()
+
+    def _as_params(self, params: Any) -> Any:
+        return params if type(params) is self.params_cls else self.make_params(params)
+
+    @abstractmethod
+    def max_stable_step(self, params: Any = None) -> float:
+        """Largest stable ERK4 step [s] for this robot's stiffest mode (``params``:
+        another parameter set of the same robot, default the model's own)."""
+
+    @property
+    def hover_speed(self) -> float:
+        """Propeller speed at which the four rotors carry the weight (model units)."""
+        p = self.params
+        return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
 
 
 # ----------------------------------------------------------------------------- Crazyflie
@@ -162,7 +230,7 @@ class CrazyflieParams:
             raise ValueError(f"CrazyflieParams.quat_gain must be >= 0, got {self.quat_gain}")
 
 
-class Crazyflie(Model):
+class Crazyflie(Quadrotor):
     """Crazyflie 2.1 nano-quadrotor, eq. (3.33), X configuration (3.27).
 
     State ``xi = (p [m], q = (qw, qx, qy, qz), v_b [m/s], omega [rad/s])`` (13);
@@ -185,9 +253,11 @@ class Crazyflie(Model):
     input_names = ("Omega1 [krpm]", "Omega2 [krpm]", "Omega3 [krpm]", "Omega4 [krpm]")
     params_cls = CrazyflieParams
     params: CrazyflieParams
+    #: Fields of :class:`CrazyflieParams` in the parameter vector ``p`` (all but the
+    #: actuator limit ``omega_max``).
+    param_names = ("m", "l", "Jxx", "Jyy", "Jzz", "C_D", "C_T", "g", "quat_gain")
 
-    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        p = self.params
+    def _build(self, x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
         q, vb, w = x[3:7], x[7:10], x[10:13]
         S = rotation_matrix_quat(q)
         O2 = u * u
@@ -211,11 +281,21 @@ class Crazyflie(Model):
     def u_max(self) -> np.ndarray:
         return np.full(4, self.params.omega_max)
 
-    @property
-    def hover_speed(self) -> float:
-        """Propeller speed [krpm] at which the four rotors carry the weight."""
-        p = self.params
-        return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
+    @staticmethod
+    def _attitude_rotation(x: ca.SX) -> ca.SX:
+        """``S(q / |q|)^T`` of eq. (3.12): for a unit quaternion the ``S^T`` of (3.17)."""
+        q = x[3:7]
+        return rotation_matrix_quat(q / ca.norm_2(q)).T
+
+    def max_stable_step(self, params: Any = None) -> float:
+        """Largest ERK4 step [s] stable for the quaternion norm correction.
+
+        ``k (1 - |q|^2) q`` has the eigenvalue ``-2 k`` along ``q`` at ``|q| = 1``
+        (``inf`` for ``k = 0``); the rigid-body modes of (3.33) are not stiff.
+        """
+        p = self.params if params is None else self._as_params(params)
+        k = float(p.quat_gain)
+        return ERK4_STABILITY_REAL / (2.0 * k) if k > 0 else float("inf")
 
     def hover(
         self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -280,7 +360,7 @@ class MikroKopterParams:
         )
 
 
-class MikroKopter(Model):
+class MikroKopter(Quadrotor):
     """MikroKopter quadrotor with rotor dynamics, eq. (3.35), + configuration (3.28).
 
     State ``(p [m], gamma = (phi, theta, psi) [rad], v_b [m/s], omega [rad/s],
@@ -299,9 +379,11 @@ class MikroKopter(Model):
     input_names = ("tau1 [N m]", "tau2 [N m]", "tau3 [N m]", "tau4 [N m]")
     params_cls = MikroKopterParams
     params: MikroKopterParams
+    #: Fields of :class:`MikroKopterParams` in the parameter vector ``p`` (all but the
+    #: limits ``tau_max`` and ``omega_max``).
+    param_names = ("m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g")
 
-    def _build(self, x: ca.SX, u: ca.SX) -> ca.SX:
-        p = self.params
+    def _build(self, x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
         gamma, vb, w, Om = x[3:6], x[6:9], x[9:12], x[12:16]
         R = rotation_matrix_euler(gamma)
         O2 = Om * Om
@@ -329,11 +411,10 @@ class MikroKopter(Model):
     def u_max(self) -> np.ndarray:
         return np.full(4, self.params.tau_max)
 
-    @property
-    def hover_speed(self) -> float:
-        """Rotor speed [kHz] at which thrust equals weight."""
-        p = self.params
-        return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
+    @staticmethod
+    def _attitude_rotation(x: ca.SX) -> ca.SX:
+        """Matrix (3.10) of the Euler angles, the body-to-inertial ``R`` of (3.35)."""
+        return rotation_matrix_euler(x[3:6])
 
     @property
     def state_limits(self) -> StateLimits:
@@ -349,9 +430,30 @@ class MikroKopter(Model):
 
     @property
     def rotor_time_constant(self) -> float:
-        """Time constant [s] of (3.31) linearised at hover: ``J_m / (2 C_D Omega + D)``."""
-        p = self.params
-        return float(p.J_m / (2 * p.C_D * self.hover_speed + p.D))
+        """Time constant [s] of (3.31) linearised at hover, ``J_m / (2 C_D Omega + D)``:
+        ``-1 /`` :meth:`rotor_eigenvalues` at :attr:`hover_speed`."""
+        return float(-1.0 / self.rotor_eigenvalues(self.hover_speed)[0])
+
+    @cached_property
+    def _rotor_jacobian(self) -> BufferedFunction:
+        # d Omega_dot / d Omega from the parametric dynamics: rows 12:16 of df/dx are zero
+        # outside that diagonal block, so its diagonal are eigenvalues of df/dx.
+        par = self._parametric()
+        Om = par.x[12:16]
+        jac = ca.diag(ca.jacobian(par.expr[12:16], Om))
+        return BufferedFunction(ca.Function("rotor_eig", [par.x, par.u, par.p], [jac]))
+
+    def rotor_eigenvalues(self, omega: Any, params: Any = None) -> np.ndarray:
+        """Eigenvalues [1/s] of the rotor modes of (3.31) at rotor speeds ``omega`` [kHz].
+
+        The diagonal of ``d Omega_dot / d Omega`` of :attr:`f_p`, i.e. ``-(2 C_D |Omega|
+        + D) / J_m`` (real, negative); ``omega`` is a scalar (all rotors) or 4 speeds,
+        ``params`` another parameter set (default the model's own).
+        """
+        fun = self._rotor_jacobian  # x and u buffers stay 0 but for the rotor speeds
+        fun.args[0][12:16] = omega
+        fun.args[2][:] = self.param_vector(params)
+        return fun.eval()[0].copy()
 
     def hover(
         self, position: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -364,15 +466,17 @@ class MikroKopter(Model):
 
     equilibrium = hover
 
-    def max_stable_step(self) -> float:
-        """Largest ERK4 step [s] that is stable for the rotor mode at ``omega_max``.
+    def max_stable_step(self, params: Any = None, omega: Any = None) -> float:
+        """Largest ERK4 step [s] stable for the rotor modes at rotor speeds ``omega``.
 
-        ERK4's real stability limit is ``|lambda| h <= 2.785``; the rotor eigenvalue is
-        ``-(2 C_D Omega + D) / J_m``, largest in magnitude at the speed bound.
+        ``ERK4_STABILITY_REAL / max |lambda|`` with ``lambda`` the :meth:`rotor_eigenvalues`
+        (largest in magnitude at the highest speed); ``omega`` defaults to the speed
+        bound ``omega_max`` of ``params`` (default the model's own parameters).
         """
-        p = self.params
-        lam = (2 * p.C_D * p.omega_max + p.D) / p.J_m
-        return 2.785 / lam
+        p = self.params if params is None else self._as_params(params)
+        om = p.omega_max if omega is None else omega
+        lam = max(abs(v) for v in self.rotor_eigenvalues(om, p).tolist())
+        return ERK4_STABILITY_REAL / lam
 
 
 def _check_positive(obj: object, names: tuple[str, ...]) -> None:
