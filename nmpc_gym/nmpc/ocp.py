@@ -24,7 +24,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model
+from nmpc_gym.models.base import Model, erk4
 
 __all__ = ["OCP"]
 
@@ -311,13 +311,7 @@ class OCP:
         """ERK4 map ``F(x, u, p, dt) -> x_next`` over one interval (2.17c), ``steps`` sub-steps."""
         dt = ca.SX.sym("dt")
         f = ca.Function("f", [self.x, self.u, self.pp], [self.f_expl_expr])
-        x, h = self.x, dt / self.steps
-        for _ in range(self.steps):
-            k1 = f(x, self.u, self.pp)
-            k2 = f(x + h / 2 * k1, self.u, self.pp)
-            k3 = f(x + h / 2 * k2, self.u, self.pp)
-            k4 = f(x + h * k3, self.u, self.pp)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = erk4(f, self.x, self.u, dt, self.steps, p=self.pp)
         return ca.Function(
             "F_" + self.name, [self.x, self.u, self.pp, dt], [x], ["x", "u", "p", "dt"], ["x_next"]
         )
