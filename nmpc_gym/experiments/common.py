@@ -8,7 +8,7 @@ import math
 import os
 import platform
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +23,7 @@ __all__ = [
     "to_jsonable",
     "write_csv",
     "write_json",
+    "write_rows",
 ]
 
 
@@ -54,10 +55,11 @@ def to_jsonable(obj: Any) -> Any:
 
 
 def write_json(path: str | Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON (see :func:`to_jsonable`)."""
+    """Write ``data`` as indented, strict JSON (see :func:`to_jsonable`: no NaN/inf)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_jsonable(data), indent=2) + "\n", encoding="utf-8")
+    text = json.dumps(to_jsonable(data), indent=2, allow_nan=False)
+    path.write_text(text + "\n", encoding="utf-8")
     return path
 
 
@@ -70,6 +72,25 @@ def write_csv(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[A
         w.writerow(list(header))
         for row in rows:
             w.writerow([to_jsonable(v) if not isinstance(v, str) else v for v in row])
+    return path
+
+
+def write_rows(path: str | Path, rows: Sequence[Mapping[str, Any]]) -> Path:
+    """Write dict rows as CSV; the header is the union of their keys in first-seen order.
+
+    Values go through :func:`to_jsonable` (a missing key or a ``None``/NaN value is an
+    empty cell), so a column is found by name, never by position.
+    """
+    fields: dict[str, None] = {}
+    for row in rows:
+        fields.update(dict.fromkeys(row))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(fields), restval="")
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: ("" if v is None else v) for k, v in to_jsonable(dict(row)).items()})
     return path
 
 
@@ -101,9 +122,9 @@ def save_figure(fig: Any, path: str | Path) -> Path:
 
 
 def progress(
-    iterable: Iterable[Any], desc: str, total: int | None = None, disable: bool = False
+    iterable: Iterable[Any] | None, desc: str, total: int | None = None, disable: bool = False
 ) -> Any:
-    """A tqdm progress bar (stderr) over ``iterable``."""
+    """A tqdm progress bar (stderr) over ``iterable`` (``None``: advanced by ``update()``)."""
     from tqdm.auto import tqdm
 
     return tqdm(iterable, desc=desc, total=total, disable=disable, leave=False, dynamic_ncols=True)
