@@ -189,3 +189,20 @@ def test_aggregate_and_strict_json(tmp_path):
     lines = write_rows(tmp_path / "e.csv", rows).read_text().splitlines()
     assert lines[0].split(",") == [*EpisodeResult.__dataclass_fields__, "extra"]
     assert lines[2].split(",")[2] == "" and "nan" not in "".join(lines).lower()
+
+
+def test_training_curve_limits_come_from_the_runs_env(tmp_path):
+    from nmpc_gym.train.plot import plot_curve, velocity_limits
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "evaluations.csv").write_text(
+        "step,success_rate,peak_dq1,peak_dq2\n5000,0.0,12.0,20.0\n10000,0.5,9.0,7.0\n"
+    )
+    assert velocity_limits(run) is None  # no card: no limits guessed
+    card = {"command": "x", "config": {"env_id": "nmpc_gym/Pendubot-v0",
+                                       "env_kwargs": {"dq_max": [6.0, 4.0]}}}  # fmt: skip
+    (run / "run.json").write_text(json.dumps(card))
+    assert velocity_limits(run) == velocity_limits(run / "evaluations.csv") == (6.0, 4.0)
+    pytest.importorskip("matplotlib")
+    assert plot_curve(run).stat().st_size > 1000

@@ -3,22 +3,21 @@
 ``nmpc-gym swingup`` runs, on the same seeded initial states near down-down, the
 policy alone and the policy behind the safety filter in several configurations,
 and reports success, swing-up time, joint-velocity bound violations, input-bound
-violations and timings. It writes a Fig. 4.4-like plot (PNG) and the numbers (JSON,
-CSV) to ``--out``.
+violations and timings. It writes a Fig. 4.4-like plot (PNG) and the numbers (strict
+JSON, CSV) to ``--out``.
 
-Control loop (all variants): the plant runs at the thesis' 2 ms; near up-up a
-hysteresis switch hands over to the balancing LQR (ch. 4 "LQR near upright"). With
-the filter, the reference of each RTI is the closed loop of that same switching
-controller rolled out on the model (DDPG far from up-up, LQR inside the switch
-region), so the NMPC also guards the LQR's inputs.
+Control loop (all variants): the plant, the LQR and the NMPC run at one period
+(``--dt``, default the thesis' 2 ms sampling time); near up-up a hysteresis switch hands
+over to the balancing LQR (ch. 4 "LQR near upright"). With the filter, the reference of
+each RTI is the closed loop of that same switching controller rolled out on the model
+(DDPG far from up-up, LQR inside the switch region), so the NMPC also guards the LQR's
+inputs. Limits, the LQR and the switch come from the env's model and its preset; the
+success test and the metrics from :mod:`nmpc_gym.evaluation.swingup`.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import json
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -28,21 +27,58 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-__all__ = ["VARIANTS", "EpisodeResult", "main", "run_episode", "run_variant"]
+from nmpc_gym.evaluation.swingup import (
+    HOLD,
+    TOL,
+    EpisodeResult,
+    SwingUpEvaluation,
+    UprightHold,
+    swingup_metrics,
+)
+from nmpc_gym.experiments.common import (
+    environment_info,
+    new_figure,
+    output_dir,
+    progress,
+    save_figure,
+    write_json,
+    write_rows,
+)
+from nmpc_gym.policies.lqr import SwitchingController
 
-#: name -> (description, safety-filter options or None for the policy alone)
+__all__ = [
+    "DEFAULT_VARIANTS",
+    "DT",
+    "VARIANTS",
+    "LoopStats",
+    "VariantRun",
+    "format_table",
+    "main",
+    "make_env",
+    "plot_record",
+    "run_episode",
+    "run_variant",
+]
+
+#: The thesis' sampling time [s]: plant, LQR and NMPC period (the default of ``--dt``).
+DT = 0.002
+#: Episode length limit [s] (the default of ``--t-max``).
+T_MAX = 10.0
+
+#: name -> (description, safety-filter options or None for the policy alone). Without
+#: ``dt`` the OCP's shooting interval is the env's period (see NMPCSafetyFilter).
 VARIANTS: dict[str, tuple[str, dict[str, Any] | None]] = {
     "policy": ("DDPG + LQR, no filter", None),
     "thesis-l2": (
-        "filter, thesis OCP (4.1): N=10 x 2 ms, L2 slack rho=40",
-        {"N": 10, "dt": 0.002, "slack": "l2", "rho": 40.0, "warm_start": "reference"},
+        "filter, thesis OCP (4.1), L2 slack rho=40",
+        {"N": 10, "slack": "l2", "rho": 40.0, "warm_start": "reference"},
     ),
     "thesis-l1": (
-        "filter, N=10 x 2 ms, exact L1 penalty rho=40",
-        {"N": 10, "dt": 0.002, "slack": "l1", "rho": 40.0, "warm_start": "reference"},
+        "filter, exact L1 penalty rho=40",
+        {"N": 10, "slack": "l1", "rho": 40.0, "warm_start": "reference"},
     ),
     "long-l2": (
-        "filter, N=10 x 10 ms (100 ms horizon), L2 slack rho=1e4",
+        "filter, 100 ms horizon, L2 slack rho=1e4",
         {"N": 10, "dt": 0.01, "slack": "l2", "rho": 1e4, "warm_start": "shift"},
     ),
 }
@@ -55,50 +91,62 @@ DEFAULT_VARIANTS = ("policy", "thesis-l2", "thesis-l1", "long-l2")
 #: quarter of the starts and its second swing breaks the dq2 bound by ~0.4 rad/s.
 DEFAULT_POLICY = "pendubot-ddpg-unshaped"
 
-DQ_MAX = np.array([7.8, 5.0])
-U_MAX = 0.4
+
+def make_env(dt: float = DT, t_max: float = T_MAX) -> gym.Env:
+    """The experiment's plant: ``nmpc_gym/Pendubot-v0`` at period ``dt`` [s] with one ERK4
+    step per period, limited to ``t_max`` seconds. Every other period of the experiment
+    (LQR, filter OCP, swing-up test) is read from this env."""
+    import nmpc_gym  # noqa: F401  (registers the envs)
+
+    n = round(t_max / dt)
+    return gym.make("nmpc_gym/Pendubot-v0", dt=dt, substeps=1, max_episode_steps=n + 1)
 
 
-@dataclass
-class EpisodeResult:
-    """Metrics of one swing-up episode."""
+class _SwingUpController(SwitchingController):
+    """The experiment's :class:`SwitchingController` (DDPG far from up-up, LQR inside the
+    preset's switch), also a :class:`~nmpc_gym.protocols.StatePolicy` for the filter.
 
-    seed: int
-    success: bool
-    swingup_time: float  # s, start of the 2 s upright hold (nan if none)
-    max_dq1: float
-    max_dq2: float
-    violation_dq1: float  # max(|dq1| - 7.8, 0) over the episode, rad/s
-    violation_dq2: float
-    input_violation: float  # max(|u| - 0.4, 0): must be 0
-    steps: int
-    solve_us: list[float] = field(default_factory=list, repr=False)
-    loop_us: list[float] = field(default_factory=list, repr=False)
-    fallbacks: int = 0
-    modified_fraction: float = 0.0
-
-
-class _SwitchedReference:
-    """The state-feedback reference policy: DDPG far from up-up, LQR inside the switch.
-
-    The switch is advanced once per real control step (by the experiment loop), never
-    inside a rollout, so a rollout uses the controller in charge at its start.
+    * Policy alone: ``ctrl(x)`` advances the switch and acts; the DDPG input is held over
+      ``hold`` plant periods (its own training period on the faster plant).
+    * Filter: the loop advances ``ctrl.switch`` once per real step; :meth:`act_state`
+      and :meth:`rollout` never do, so a rollout uses the controller in charge at its
+      start (the DDPG's own, compiled rollout outside the switch region; the LQR closed
+      loop on the model inside).
     """
 
-    def __init__(self, ddpg: Any, lqr: Any, switch: Any) -> None:
-        self.ddpg, self.lqr, self.switch = ddpg, lqr, switch
+    def __init__(self, ddpg: Any, lqr: Any, switch: Any, hold: int = 1) -> None:
+        super().__init__(self._held, lqr, switch)
+        self.ddpg, self.hold = ddpg, max(1, int(hold))
+        self._k, self._u = 0, np.zeros(1)
+
+    def _held(self, x: np.ndarray) -> np.ndarray:
+        if self._k % self.hold == 0:
+            self._u = self.ddpg.act_state(x)
+        self._k += 1
+        return self._u
+
+    def reset(self) -> None:
+        super().reset()
+        self._k = 0
 
     def act_state(self, x: np.ndarray) -> np.ndarray:
-        if self.switch.active:
-            return self.lqr(x)
-        return self.ddpg.act_state(x)
+        return np.asarray(self.lqr(x), dtype=float) if self.active else self.ddpg.act_state(x)
 
-    def rollout(self, x0, n_steps, dt_policy, substeps=None, out=None):
-        """Closed-loop rollout on the model (the DDPG one runs compiled, see ReferencePolicy)."""
-        if not self.switch.active:
+    def rollout(
+        self,
+        x0: np.ndarray,
+        n_steps: int,
+        dt_policy: float | None = None,
+        substeps: int | None = None,
+        out: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if not self.active:
             return self.ddpg.rollout(x0, n_steps, dt_policy, substeps, out=out)
+        model = self.lqr.model
+        if out is None:
+            out = (np.empty((n_steps + 1, model.nx)), np.empty((n_steps, model.nu)))
         X, U = out
-        sim = self.ddpg.simulator(dt_policy, substeps)
+        sim = model.simulator(self.lqr.dt if dt_policy is None else dt_policy, substeps or 1)
         X[0] = x0
         for k in range(n_steps):
             U[k] = self.lqr(X[k])
@@ -106,110 +154,98 @@ class _SwitchedReference:
         return X, U
 
 
+@dataclass
+class LoopStats:
+    """Timings and filter figures of one episode's control loop.
+
+    Attributes:
+        solve_us: RTI solve time per step [us] (filter variants; empty otherwise).
+        loop_us: per step [us]: controller (policy alone) or filter + plant step.
+        fallbacks: steps on which the filter fell back to its shifted solution.
+        modified_fraction: fraction of steps on which the filter changed the reference.
+    """
+
+    solve_us: list[float] = field(default_factory=list, repr=False)
+    loop_us: list[float] = field(default_factory=list, repr=False)
+    fallbacks: int = 0
+    modified_fraction: float = 0.0
+
+
 def run_episode(
     env: gym.Env,
-    ddpg: Any,
-    lqr: Any,
-    switch: Any,
+    ctrl: _SwingUpController,
     seed: int,
-    t_max: float = 10.0,
-    hold: float = 2.0,
+    t_max: float = T_MAX,
+    tol: float = TOL,
+    hold: float = HOLD,
     record: bool = False,
-) -> tuple[EpisodeResult, dict[str, np.ndarray] | None]:
-    """Run one episode; ``env`` is the plain env or an :class:`NMPCSafetyFilter`."""
-    from nmpc_gym.envs.pendubot import PendubotEnv
+) -> tuple[EpisodeResult, LoopStats, dict[str, Any] | None]:
+    """Run one episode until the swing-up test succeeds or ``t_max`` [s].
+
+    ``env`` is the plain env (``ctrl`` acts) or an :class:`NMPCSafetyFilter` whose
+    reference policy is ``ctrl``. Returns the metrics, the loop statistics and, with
+    ``record``, the trajectory: times ``t`` [s] and states ``x`` of the rows ``0..T``,
+    inputs ``u`` applied over ``[t_k, t_k+1)`` and ``lqr`` (whether the LQR was in
+    charge) for the steps ``0..T-1``, and ``swingup_time``.
+    """
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
     filtered = isinstance(env, NMPCSafetyFilter)
     base = env.unwrapped
-    dt = base.dt
-    policy_dt = ddpg.dt or dt
-    hold_every = max(1, round(policy_dt / dt))
+    model, dt = base.model, base.dt
     env.reset(seed=seed)
-    switch.reset()
-    n_max = round(t_max / dt)
-    n_hold = round(hold / dt)
-    up_since: int | None = None
-    success_at: int | None = None
-    maxdq = np.zeros(2)
-    umax = 0.0
-    solve_us: list[float] = []
-    loop_us: list[float] = []
-    fallbacks = modified = 0
-    u_policy = np.zeros(1)
-    log: dict[str, list[Any]] = {"t": [], "x": [], "u": [], "lqr": []}
-    k = 0
-    for k in range(n_max):
-        x = base.state
+    ctrl.reset()
+    detector = UprightHold(model, dt, tol, hold)
+    x = base.state
+    detector.update(x)
+    X, U, on = [x], [], []
+    stats = LoopStats()
+    ret = 0.0
+    modified = 0
+    for _ in range(round(t_max / dt)):
         t0 = time.perf_counter()
-        switch.update(x)
         if filtered:
-            _, _, term, trunc, info = env.step(None)
+            ctrl.switch.update(x)
+            _, r, term, trunc, info = env.step(None)
             sf = info["safety_filter"]
             u = sf["applied"]
-            solve_us.append(sf["solve_time_us"])
-            loop_us.append(sf["loop_time_us"])
-            fallbacks += sf["fallback"]
-            modified += sf["modified"]
+            stats.solve_us.append(sf["solve_time_us"])
+            stats.loop_us.append(sf["loop_time_us"])
+            stats.fallbacks += int(sf["fallback"])
+            modified += int(sf["modified"])
         else:
-            if switch.active:
-                u = lqr(x)
-            elif k % hold_every == 0 or u_policy is None:
-                u_policy = ddpg.act_state(x)
-                u = u_policy
-            else:
-                u = u_policy
-            loop_us.append((time.perf_counter() - t0) * 1e6)
-            _, _, term, trunc, info = env.step(u)
+            u = ctrl(x)
+            stats.loop_us.append((time.perf_counter() - t0) * 1e6)
+            _, r, term, trunc, info = env.step(u)
             u = info["applied_action"]
-        xn = base.state
-        maxdq = np.maximum(maxdq, np.abs(xn[2:4]))
-        umax = max(umax, float(np.max(np.abs(u))))
-        if record:
-            log["t"].append((k + 1) * dt)
-            log["x"].append(xn)
-            log["u"].append(float(u[0]))
-            log["lqr"].append(bool(switch.active))
-        if PendubotEnv.is_upright(xn):
-            if up_since is None:
-                up_since = k + 1
-            if k + 1 - up_since >= n_hold:
-                success_at = up_since
-                break
-        else:
-            up_since = None
-        if term or trunc:
+        ret += float(r)
+        x = base.state
+        X.append(x)
+        U.append(np.asarray(u, dtype=float).ravel())
+        on.append(ctrl.active)
+        if detector.update(x) or term or trunc:
             break
-    res = EpisodeResult(
-        seed=seed,
-        success=success_at is not None,
-        swingup_time=float(success_at * dt) if success_at is not None else float("nan"),
-        max_dq1=float(maxdq[0]),
-        max_dq2=float(maxdq[1]),
-        violation_dq1=float(max(maxdq[0] - DQ_MAX[0], 0.0)),
-        violation_dq2=float(max(maxdq[1] - DQ_MAX[1], 0.0)),
-        input_violation=float(max(umax - U_MAX, 0.0)),
-        steps=k + 1,
-        solve_us=solve_us,
-        loop_us=loop_us,
-        fallbacks=int(fallbacks),
-        modified_fraction=float(modified / (k + 1)) if filtered else 0.0,
-    )
+    m = swingup_metrics(np.array(X), dt, model, tol, hold, inputs=np.array(U))
+    res = EpisodeResult(seed=seed, episode_return=ret, length=len(U), **m)
+    if filtered:
+        stats.modified_fraction = modified / len(U)
     rec = None
     if record:
         rec = {
-            "t": np.asarray(log["t"]),
-            "x": np.asarray(log["x"]),
-            "u": np.asarray(log["u"]),
-            "lqr": np.asarray(log["lqr"]),
+            "t": dt * np.arange(len(X)),
+            "x": np.array(X),
+            "u": np.array(U),
+            "lqr": np.array(on),
+            "swingup_time": res.swingup_time,
         }
-    return res, rec
+    return res, stats, rec
 
 
-def _stats(values: Sequence[float]) -> dict[str, float]:
+def _stats(values: Sequence[float]) -> dict[str, float | None]:
+    """Median, 99th percentile and maximum (``None`` for no values)."""
     a = np.asarray(values, dtype=float)
     if a.size == 0:
-        return {"median": float("nan"), "p99": float("nan"), "max": float("nan")}
+        return {"median": None, "p99": None, "max": None}
     return {
         "median": float(np.median(a)),
         "p99": float(np.percentile(a, 99)),
@@ -217,120 +253,181 @@ def _stats(values: Sequence[float]) -> dict[str, float]:
     }
 
 
+@dataclass
+class VariantRun:
+    """One variant on a list of seeds.
+
+    Attributes:
+        name, description: the :data:`VARIANTS` entry.
+        config: its safety-filter options (``None``: the policy alone).
+        ocp: the filter OCP actually built (``N``, ``dt`` [s], ``steps``), or ``None``.
+        evaluation: the swing-up metrics over the episodes.
+        loops: per-episode loop statistics, in the order of ``evaluation.episodes``.
+        model: the env's model (limits and names for :func:`plot_record`).
+        record: the first episode's trajectory if it was recorded.
+    """
+
+    name: str
+    description: str
+    config: dict[str, Any] | None
+    ocp: dict[str, Any] | None
+    evaluation: SwingUpEvaluation
+    loops: list[LoopStats]
+    model: Any = field(default=None, repr=False)
+    record: dict[str, Any] | None = None
+
+    @property
+    def episodes(self) -> list[EpisodeResult]:
+        return self.evaluation.episodes
+
+    @property
+    def label(self) -> str:
+        """The description with the OCP actually built, e.g. ``..., N = 10 x 2 ms``."""
+        if self.ocp is None:
+            return self.description
+        return f"{self.description}, N = {self.ocp['N']} x {1e3 * self.ocp['dt']:g} ms"
+
+    def summary(self) -> dict[str, Any]:
+        """The variant's figures (JSON-ready, no NaN)."""
+        return {
+            "variant": self.name,
+            "description": self.label,
+            "config": self.config,
+            "ocp": self.ocp,
+            **self.evaluation.summary(),
+            "fallbacks": sum(s.fallbacks for s in self.loops),
+            "solve_us": _stats([v for s in self.loops for v in s.solve_us]),
+            "loop_us": _stats([v for s in self.loops for v in s.loop_us]),
+        }
+
+    def rows(self) -> list[dict[str, Any]]:
+        """One CSV row per episode: metrics plus loop figures."""
+        out = []
+        for e, s in zip(self.episodes, self.loops, strict=True):
+            loop = {k: v for k, v in asdict(s).items() if k not in ("solve_us", "loop_us")}
+            out.append({"variant": self.name, **e.to_dict(), **loop})
+        return out
+
+
 def run_variant(
     name: str,
     seeds: Sequence[int],
     policy: Any = DEFAULT_POLICY,
-    t_max: float = 10.0,
+    t_max: float = T_MAX,
+    dt: float = DT,
     codegen: bool = True,
     record_first: bool = False,
     progress: Any = None,
     overrides: dict[str, Any] | None = None,
-) -> tuple[dict[str, Any], list[EpisodeResult], dict[str, np.ndarray] | None]:
+) -> VariantRun:
     """Run variant ``name`` (a key of :data:`VARIANTS`) on ``seeds``.
 
-    Returns:
-        ``(summary, episodes, record)``; ``record`` is the first episode's trajectory
-        if ``record_first``.
+    Args:
+        name: the variant.
+        seeds: reset seeds, one episode each.
+        policy: the DDPG reference (registry name, SB3 zip, policy object).
+        t_max: episode length limit [s].
+        dt: period of plant, LQR and filter [s] (:func:`make_env`).
+        codegen: compile the RTI's CasADi functions.
+        record_first: keep the first episode's trajectory.
+        progress: a progress bar to ``update(1)`` per episode.
+        overrides: filter options replacing the variant's.
     """
-    import nmpc_gym  # noqa: F401  (registers the envs)
-    from nmpc_gym.policies import as_policy, pendubot_lqr, pendubot_switch
+    from nmpc_gym.policies import as_policy
+    from nmpc_gym.presets import preset_for
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
     if name not in VARIANTS:
         raise ValueError(f"swingup: unknown variant {name!r}; choose from {list(VARIANTS)}")
     desc, cfg = VARIANTS[name]
     cfg = None if cfg is None else {**cfg, **(overrides or {})}
-    env = gym.make(
-        "nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=round(t_max / 0.002) + 1
-    )
+    env = make_env(dt, t_max)
+    base = env.unwrapped
+    preset = preset_for(base.model)
     ddpg = as_policy(policy, env)
-    lqr = pendubot_lqr(dt=0.002)
-    switch = pendubot_switch()
+    ctrl = _SwingUpController(
+        ddpg,
+        preset.lqr(base.model, base.dt, steps=base.substeps),
+        preset.switch(),
+        hold=round(ddpg.dt / base.dt) if ddpg.dt else 1,
+    )
+    ocp_info = None
     if cfg is not None:
-        env = NMPCSafetyFilter(
-            env, policy=_SwitchedReference(ddpg, lqr, switch), codegen=codegen, **cfg
-        )
+        env = NMPCSafetyFilter(env, policy=ctrl, codegen=codegen, **cfg)
+        ocp = env.ocp
+        ocp_info = {"N": ocp.N, "dt": float(ocp.dt[0]), "steps": ocp.steps}
         # Build (and on first use compile) the policy's rollout for this horizon before
         # the clock runs, so one-off compile times do not enter the loop-time figures.
-        ocp = env.ocp
-        ddpg.rollout(ddpg.model.down_down, ocp.N, float(ocp.dt[0]), ocp.steps)
+        ddpg.rollout(base.model.down_down, ocp.N, float(ocp.dt[0]), ocp.steps)
     episodes: list[EpisodeResult] = []
+    loops: list[LoopStats] = []
     record = None
-    for i, seed in enumerate(seeds):
-        res, rec = run_episode(
-            env, ddpg, lqr, switch, int(seed), t_max=t_max, record=record_first and i == 0
-        )
-        if rec is not None:
-            record = rec
-        episodes.append(res)
-        if progress is not None:
-            progress.update(1)
-    env.close()
-    ok = [e for e in episodes if e.success]
-    summary = {
-        "variant": name,
-        "description": desc,
-        "config": cfg,
-        "episodes": len(episodes),
-        "success_rate": len(ok) / max(len(episodes), 1),
-        "swingup_time_median": float(np.median([e.swingup_time for e in ok]))
-        if ok
-        else float("nan"),
-        "max_violation_dq1": max(e.violation_dq1 for e in episodes),
-        "max_violation_dq2": max(e.violation_dq2 for e in episodes),
-        "mean_violation_dq1": float(np.mean([e.violation_dq1 for e in episodes])),
-        "mean_violation_dq2": float(np.mean([e.violation_dq2 for e in episodes])),
-        "max_input_violation": max(e.input_violation for e in episodes),
-        "fallbacks": int(sum(e.fallbacks for e in episodes)),
-        "solve_us": _stats([v for e in episodes for v in e.solve_us]),
-        "loop_us": _stats([v for e in episodes for v in e.loop_us]),
-    }
-    return summary, episodes, record
+    t0 = time.perf_counter()
+    try:
+        for i, seed in enumerate(seeds):
+            res, stats, rec = run_episode(
+                env, ctrl, int(seed), t_max=t_max, record=record_first and i == 0
+            )
+            record = rec if rec is not None else record
+            episodes.append(res)
+            loops.append(stats)
+            if progress is not None:
+                progress.update(1)
+    finally:
+        env.close()
+    evaluation = SwingUpEvaluation.from_episodes(episodes, time.perf_counter() - t0)
+    return VariantRun(name, desc, cfg, ocp_info, evaluation, loops, base.model, record)
 
 
-def plot_record(rec: dict[str, np.ndarray], path: Path, title: str) -> None:
-    """Fig. 4.4-like plot: angles, velocities with their bounds, torque with its bounds."""
-    import matplotlib
+def plot_record(rec: dict[str, Any], path: str | Path, title: str, model: Any) -> Path:
+    """Fig. 4.4-like plot: angles, velocities with the model's limits, torque with its bounds.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    Args:
+        rec: a trajectory of :func:`run_episode` (``record=True``).
+        path: PNG path.
+        title: figure title.
+        model: the env's model (limits, state and input names with units).
+    """
     t, x, u = rec["t"], rec["x"], rec["u"]
-    fig, ax = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
-    ax[0].plot(t, x[:, 0], label="q1")
-    ax[0].plot(t, x[:, 1], label="q2")
-    ax[0].set_ylabel("angle [rad]")
-    for i, (name, b) in enumerate(zip(("dq1", "dq2"), DQ_MAX, strict=True)):
-        line = ax[1].plot(t, x[:, 2 + i], label=name)[0]
-        for s in (-1, 1):
-            ax[1].axhline(s * b, color=line.get_color(), ls="--", lw=0.8)
-    ax[1].set_ylabel("velocity [rad/s]")
-    ax[2].plot(t, u, label="u")
-    for s in (-1, 1):
-        ax[2].axhline(s * U_MAX, color="r", ls="--", lw=0.8)
-    lqr = rec["lqr"]
-    if lqr.any():
-        t_on = t[np.argmax(lqr)]
-        for a in ax:
-            a.axvline(t_on, color="k", ls=":", lw=0.8)
-    ax[2].set_ylabel("torque [N m]")
-    ax[2].set_xlabel("time [s]  (dotted: LQR takes over)")
+    names = [n.split(" ")[0] for n in model.state_names]
+    units = [n.split(" ", 1)[1] if " " in n else "" for n in model.state_names]
+    lim = model.state_limits
+    fig, ax = new_figure(3, 1, figsize=(8, 7), sharex=True)
+    angles = [i for i in range(model.nx) if i not in lim.idx]
+    for i in angles:
+        ax[0].plot(t, x[:, i], label=names[i])
+    ax[0].set_ylabel(f"angle {units[angles[0]]}")
+    for i, lo, hi in zip(lim.idx, lim.lb, lim.ub, strict=True):
+        line = ax[1].plot(t, x[:, i], label=names[i])[0]
+        ax[1].axhline(hi, color=line.get_color(), ls="--", lw=0.8, label=f"{names[i]} limit")
+        ax[1].axhline(lo, color=line.get_color(), ls="--", lw=0.8)
+    ax[1].set_ylabel(f"velocity {units[lim.idx[0]]}")
+    uname, uunit = model.input_names[0].split(" ", 1)
+    ax[2].step(t[:-1], u[:, 0], where="post", label=uname)
+    ax[2].axhline(float(model.u_max[0]), color="r", ls="--", lw=0.8, label=f"{uname} limit")
+    ax[2].axhline(float(model.u_min[0]), color="r", ls="--", lw=0.8)
+    ax[2].set_ylabel(f"torque {uunit}")
+    ax[2].set_xlabel("time [s]")
+    t_up = rec.get("swingup_time")
+    if t_up is not None:
+        ax[0].axvspan(t_up, t[-1], color="C2", alpha=0.12, lw=0, label="upright hold (success)")
+    lqr = np.asarray(rec["lqr"], dtype=bool)
     for a in ax:
-        a.legend(loc="upper right")
+        if lqr.any():
+            label = "LQR takes over" if a is ax[0] else None
+            a.axvline(t[np.argmax(lqr)], color="k", ls=":", lw=0.8, label=label)
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
         a.grid(alpha=0.3)
-    ax[0].set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    fig.suptitle(title, fontsize="medium")
+    return save_figure(fig, path)
 
 
-def _fmt(v: float, nd: int = 3) -> str:
-    return "nan" if not np.isfinite(v) else f"{v:.{nd}f}"
+def _fmt(v: float | None, nd: int = 3) -> str:
+    return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
 
 
 def format_table(summaries: Sequence[dict[str, Any]]) -> str:
-    """The side-by-side comparison printed by the command."""
+    """The side-by-side comparison printed by the command (``-``: no value)."""
     head = (
         f"{'variant':<11}{'success':>9}{'t_up[s]':>9}{'viol dq1':>10}{'viol dq2':>10}"
         f"{'mean v2':>9}{'u viol':>8}{'solve med/p99/max [us]':>25}{'loop med [us]':>15}{'fb':>5}"
@@ -339,16 +436,16 @@ def format_table(summaries: Sequence[dict[str, Any]]) -> str:
     for s in summaries:
         sv = s["solve_us"]
         solve = (
-            "-"
-            if not np.isfinite(sv["median"])
-            else f"{sv['median']:.0f}/{sv['p99']:.0f}/{sv['max']:.0f}"
+            "-" if sv["median"] is None else f"{sv['median']:.0f}/{sv['p99']:.0f}/{sv['max']:.0f}"
         )
+        u_viol = s["max_input_violation"]
         lines.append(
             f"{s['variant']:<11}{100 * s['success_rate']:>8.0f}%"
-            f"{_fmt(s['swingup_time_median'], 2):>9}"
+            f"{_fmt(s['median_swingup_time'], 2):>9}"
             f"{_fmt(s['max_violation_dq1']):>10}{_fmt(s['max_violation_dq2']):>10}"
-            f"{_fmt(s['mean_violation_dq2']):>9}{s['max_input_violation']:>8.1g}{solve:>25}"
-            f"{s['loop_us']['median']:>15.0f}{s['fallbacks']:>5d}"
+            f"{_fmt(s['mean_violation_dq2']):>9}"
+            f"{'-' if u_viol is None else f'{u_viol:.1g}':>8}{solve:>25}"
+            f"{_fmt(s['loop_us']['median'], 0):>15}{s['fallbacks']:>5d}"
         )
     return "\n".join(lines)
 
@@ -364,7 +461,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=DEFAULT_POLICY,
         help="reference policy: registry name or SB3 zip path (default: %(default)s)",
     )
-    p.add_argument("--t-max", type=float, default=10.0, help="episode length limit [s]")
+    p.add_argument("--t-max", type=float, default=T_MAX, help="episode length limit [s]")
+    p.add_argument(
+        "--dt",
+        type=float,
+        default=DT,
+        help="period of plant, LQR and NMPC [s] (default: the thesis' %(default)s)",
+    )
     p.add_argument(
         "--out", default="out/swingup", help="folder for plot.png, metrics.json, episodes.csv"
     )
@@ -377,54 +480,45 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="variant plotted as swingup.png (default: the best measured, thesis-l1)",
     )
     args = p.parse_args(argv)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-    from tqdm import tqdm
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_dir(args.out)
     seeds = [args.seed + i for i in range(args.episodes)]
     plot_variant = args.plot_variant if args.plot_variant in args.variants else args.variants[-1]
-    summaries, rows, records = [], [], {}
-    with tqdm(total=len(seeds) * len(args.variants), desc="swing-up episodes", unit="ep") as bar:
+    runs: list[VariantRun] = []
+    bar = progress(None, "swing-up episodes", total=len(seeds) * len(args.variants))
+    with bar:
         for name in args.variants:
             bar.set_postfix_str(name)
-            s, eps, rec = run_variant(
-                name,
-                seeds,
-                policy=args.policy,
-                t_max=args.t_max,
-                codegen=not args.no_codegen,
-                record_first=True,
-                progress=bar,
+            runs.append(
+                run_variant(
+                    name,
+                    seeds,
+                    policy=args.policy,
+                    t_max=args.t_max,
+                    dt=args.dt,
+                    codegen=not args.no_codegen,
+                    record_first=True,
+                    progress=bar,
+                )
             )
-            summaries.append(s)
-            if rec is not None:
-                records[name] = rec
-            for e in eps:
-                d = asdict(e)
-                d.pop("solve_us")
-                d.pop("loop_us")
-                rows.append({"variant": name, **d})
+    summaries = [r.summary() for r in runs]
     table = format_table(summaries)
     print(table)
-    (out / "metrics.json").write_text(
-        json.dumps({"seeds": seeds, "policy": str(args.policy), "variants": summaries}, indent=2)
+    meta = {"seeds": seeds, "policy": str(args.policy), "dt": args.dt, "t_max": args.t_max}
+    write_json(
+        out / "metrics.json",
+        {**meta, "environment": environment_info(), "variants": summaries},
     )
-    with open(out / "episodes.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_rows(out / "episodes.csv", [row for r in runs for row in r.rows()])
     (out / "table.txt").write_text(table + "\n")
     pngs = []
-    for name, rec in records.items():
-        path = out / f"swingup_{name}.png"
-        plot_record(rec, path, f"Pendubot swing-up, seed {seeds[0]}: {VARIANTS[name][0]}")
-        pngs.append(path)
-    if plot_variant in records:
-        plot_record(records[plot_variant], out / "swingup.png",
-                    f"Pendubot swing-up, seed {seeds[0]}: {VARIANTS[plot_variant][0]}")  # fmt: skip
-        pngs.insert(0, out / "swingup.png")
+    for r in runs:
+        if r.record is None:
+            continue
+        title = f"Pendubot swing-up, seed {seeds[0]}: {r.label}"
+        if r.name == plot_variant:
+            pngs.insert(0, plot_record(r.record, out / "swingup.png", title, r.model))
+        pngs.append(plot_record(r.record, out / f"swingup_{r.name}.png", title, r.model))
     print(f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}, " + ", ".join(map(str, pngs)))
     return 0
 
