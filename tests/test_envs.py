@@ -12,7 +12,15 @@ from gymnasium.utils.env_checker import check_env as gym_check_env
 import nmpc_gym
 from nmpc_gym.envs.pendubot import PendubotEnv
 from nmpc_gym.envs.quadrotor import CrazyflieEnv, MikroKopterEnv, helix_reference
-from nmpc_gym.models import CrazyflieParams, MikroKopterParams, PendubotParams, euler_to_quat
+from nmpc_gym.models import (
+    CrazyflieParams,
+    MikroKopterParams,
+    Model,
+    Pendubot,
+    PendubotParams,
+    euler_to_quat,
+)
+from nmpc_gym.models.quadrotor import rotation_matrix_euler, rotation_matrix_quat
 
 gym.register_envs(nmpc_gym)
 
@@ -302,6 +310,73 @@ def test_seeded_domain_randomisation():
     env = gym.make("nmpc_gym/MikroKopter-v0", randomize={"m": 0.1, "C_T": 0.05})
     env.reset(seed=0)
     assert env.unwrapped.plant.params.m != MikroKopterParams().m
+    assert env.unwrapped.plant_params is env.unwrapped.plant.params
+
+
+@pytest.mark.parametrize(
+    ("env_id", "randomize"),
+    [
+        ("nmpc_gym/Pendubot-v0", {"m1": 0.1, "J2": 0.2, "a2": 0.3}),
+        ("nmpc_gym/Crazyflie-v0", {"m": 0.1, "Jzz": 0.1, "omega_max": 0.05}),
+        ("nmpc_gym/MikroKopter-v0", {"m": 0.1, "C_D": 0.1, "J_m": 0.1}),
+    ],
+)
+def test_randomised_reset_only_changes_p(env_id, randomize, monkeypatch):
+    """A randomised reset builds no Model (and no CasADi function): it writes the plant's
+    parameter vector, and the env then steps exactly like a model built from it."""
+    env = gym.make(env_id, randomize=randomize)
+    base = env.unwrapped
+    sim = base._sim
+    built = []
+    init = Model.__init__
+
+    def counting_init(self, *args, **kwargs):
+        built.append(type(self).__name__)
+        init(self, *args, **kwargs)
+
+    monkeypatch.setattr(Model, "__init__", counting_init)
+    rng = np.random.default_rng(0)
+    runs = []
+    for seed in range(6):
+        env.reset(seed=seed)
+        x, us, xs = base.state, [], []
+        for _ in range(5):
+            us.append(_in_bounds_action(env, rng) if seed % 2 else base.model.equilibrium()[1])
+            env.step(us[-1])
+            xs.append(base.state)
+        runs.append((base.plant_params, base.plant_p, x, us, xs))
+    assert built == [] and base._sim is sim
+    ps = np.array([r[1] for r in runs])
+    names = base.model.param_names
+    for j, n in enumerate(names):  # exactly the randomised dynamics parameters change
+        assert (len(set(ps[:, j])) > 1) == (n in randomize), n
+    monkeypatch.setattr(Model, "__init__", init)
+    for params, p, x, us, xs in runs:
+        np.testing.assert_array_equal(p, [getattr(params, n) for n in names])
+        F = type(base.model)(params).discretize(base.dt, base.substeps)
+        for u, x_next in zip(us, xs, strict=True):
+            np.testing.assert_array_equal(x_next, np.array(F(x, u)).ravel())
+            x = x_next
+    # `plant` is built on demand, from the current parameters
+    assert base.plant.params is base.plant_params and base.plant is base.plant
+
+
+def test_plant_friction_absent_from_the_model_is_simulated():
+    """Parameters that are 0 are built as 0 (cheaper); a plant where one is not gets it."""
+    env = gym.make("nmpc_gym/Pendubot-v0", plant_params={"fc1": 0.01, "b2": 0.001})
+    base = env.unwrapped
+    assert base.model.params.fc1 == 0 and base.plant_params.fc1 == 0.01
+    x = np.array([-np.pi + 0.8, 0.5, 1.0, -2.0])
+    env.reset(seed=0, options={"state": x})
+    env.step(np.zeros(1, dtype=np.float32))
+    F = base.plant.discretize(base.dt, base.substeps)
+    np.testing.assert_array_equal(base.state, np.array(F(x, [0.0])).ravel())
+    # a parameter set that turns a built-in zero on rebuilds the simulator
+    frictionless = gym.make("nmpc_gym/Pendubot-v0").unwrapped
+    frictionless.reset(seed=0, options={"state": x})
+    frictionless._build_plant(base.plant_params)
+    frictionless.step(np.zeros(1, dtype=np.float32))
+    np.testing.assert_array_equal(frictionless.state, base.state)
 
 
 @pytest.mark.parametrize("env_id", ENV_IDS)
@@ -421,6 +496,67 @@ def test_mikrokopter_rotor_stall_and_speed_limit_report():
     assert info["rotor_limit_exceeded"]
     assert np.all(info["rotor_speed_violation"] > 0)
     assert np.all(info["state"][12:16] > base.model.params.omega_max)
+
+
+def test_env_of_a_robot_with_the_older_build():
+    """A model whose ``_build(x, u)`` reads ``self.params`` (no parametric form) still runs
+    in a ModelEnv: a model and a simulator per parameter set, as before."""
+
+    class Legacy(Pendubot):
+        def _build(self, x, u):
+            return Pendubot._build(self, x, u, self.params)
+
+    env = PendubotEnv(randomize={"m2": 0.2})
+    legacy = Legacy()
+    env.model = legacy  # swap the model in and rebuild the plant from its parameters
+    env._sim = None
+    env._build_plant(legacy.params)
+    for seed in range(3):
+        x = env.reset(seed=seed)[1]["state"]
+        assert env.plant.params is env.plant_params and env.plant_p.size == 0
+        env.step(np.array([0.1]))
+        F = Pendubot(env.plant_params).discretize(env.dt, env.substeps)
+        np.testing.assert_array_equal(env.state, np.array(F(x, [0.1])).ravel())
+
+
+@pytest.mark.parametrize("env_id", QUAD_IDS)
+def test_quadrotor_attitude_comes_from_the_model(env_id):
+    """``env.body_to_inertial`` and the flip test use the model's own rotation (its CasADi
+    matrices ``rotation_matrix_*``), the tilt computed in the step's CasADi call."""
+    env = gym.make(env_id, arena=BIG_ARENA, max_tilt=np.pi)
+    base = env.unwrapped
+    model = base.model
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        x = base.state
+        if model.nx == 13:
+            x[3:7] = euler_to_quat(*rng.uniform(-1.2, 1.2, 3))
+            R = np.array(rotation_matrix_quat(x[3:7])).T
+        else:
+            x[3:6] = rng.uniform(-1.2, 1.2, 3)
+            R = np.array(rotation_matrix_euler(x[3:6]))
+        env.reset(options={"state": x})
+        np.testing.assert_allclose(base.body_to_inertial(), R, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(base.body_to_inertial(x), R, rtol=0, atol=1e-15)
+        env.step(_in_bounds_action(env, rng))
+        assert base._up_z_next.item() == model.up_z_numpy(base.state)
+        assert base._up_z_next.item() == pytest.approx(base.body_to_inertial()[2, 2], abs=1e-15)
+
+
+def test_quadrotor_flips_at_the_tilt_threshold():
+    for env_id, tilt in (("nmpc_gym/Crazyflie-v0", 0.6), ("nmpc_gym/MikroKopter-v0", 0.6)):
+        env = gym.make(env_id, arena=BIG_ARENA, max_tilt=tilt)
+        base = env.unwrapped
+        for roll, crash in ((tilt - 0.01, ""), (tilt + 0.01, "flipped")):
+            x, u = base.model.hover((0.0, 0.0, 1.0))
+            if base.model.nx == 13:
+                x[3:7] = euler_to_quat(roll, 0.0, 0.0)
+            else:
+                x[3] = roll
+            env.reset(options={"state": x})
+            assert base._crash == crash
+            *_, terminated, _, info = env.step(u)
+            assert info["crash"] == crash and terminated == bool(crash)
 
 
 def test_unstable_substep_rejected():

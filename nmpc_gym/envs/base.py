@@ -1,15 +1,20 @@
 """Shared machinery of the environments: a Gymnasium env around a ``Model``.
 
-:class:`ModelEnv` integrates the robot's raw dynamics with the model's own ERK4 map
-``model.discretize(dt, substeps)`` (one buffered CasADi call per control period;
-bit-for-bit the same arithmetic as ``substeps`` calls of ``model.discretize(dt /
-substeps, 1)``, which ``tests/test_envs.py`` checks), saturates actions like a real
-actuator and nothing else, and offers the conventions every env of the package shares:
+:class:`ModelEnv` integrates the robot's raw dynamics with the model's own ERK4 map in
+its parametric form, ``model.discretize_p(dt, substeps)`` with the plant's parameter
+vector ``p`` as an input (one buffered CasADi call per control period; bit-for-bit
+the same numbers as ``plant.discretize(dt, substeps)`` and as ``substeps`` calls of
+``plant.discretize(dt / substeps, 1)``, which ``tests/test_envs.py`` checks). Model-plant
+mismatch and domain randomisation therefore only change ``p``: no CasADi function is
+built per reset. The env saturates actions like a real actuator and nothing else, and
+offers the conventions every env of the package shares:
 
 * ``env.unwrapped.model`` (the nominal model, what a controller should use),
-  ``env.unwrapped.plant`` (the simulated model: the nominal one unless model-plant
-  mismatch is configured), ``env.unwrapped.state`` (a copy of the raw state) and
-  ``env.unwrapped.dt`` (control period, s);
+  ``env.unwrapped.plant_params`` / ``plant_p`` (the simulated plant's parameters and
+  their vector ``p``: the nominal ones unless model-plant mismatch or randomisation
+  is configured), ``env.unwrapped.plant`` (a :class:`~nmpc_gym.models.Model` of those
+  parameters, built only when asked for), ``env.unwrapped.state`` (a copy of the raw
+  state) and ``env.unwrapped.dt`` (control period, s);
 * ``reset(seed=..., options={"state": x})`` starts from a given raw state;
 * ``info["action_saturated"]`` / ``info["applied_action"]`` report the saturation;
 * seeded measurement noise on the observation (``obs_noise_std``) and seeded
@@ -28,9 +33,11 @@ from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from typing import Any, ClassVar
 
+import casadi as ca
 import gymnasium as gym
 import numpy as np
 
+from nmpc_gym._casadi import BufferedFunction
 from nmpc_gym.models.base import Model
 from nmpc_gym.protocols import ObservationMap
 
@@ -55,6 +62,8 @@ class ModelEnv(gym.Env, ABC):
         randomize: relative domain randomisation, a mapping ``{param_name: rel_std}``;
             at every ``reset`` each listed plant parameter is multiplied by
             ``1 + rel_std * N(0, 1)`` (clipped to ``[0.5, 1.5]``) drawn from ``np_random``.
+            Fields outside ``model.param_names`` (limits such as ``u_max``) do not enter
+            the dynamics: randomising them changes only ``plant_params``.
         obs_noise_std: standard deviation of additive Gaussian noise on the
             *raw-state* measurement the observation is computed from (scalar or
             per-state, in state units); 0 disables it.
@@ -112,6 +121,8 @@ class ModelEnv(gym.Env, ABC):
             raise ValueError(f"{type(self).__name__}: obs_noise_std must be finite and >= 0")
         self._obs_noise = noise
         self._noisy = bool(np.any(noise > 0))
+        self._sim: BufferedFunction | None = None
+        self._plant: Model | None = None
         self._build_plant(self._plant_params_nominal)
         self._u_lo = model.u_min.astype(np.float64)
         self._u_hi = model.u_max.astype(np.float64)
@@ -125,15 +136,82 @@ class ModelEnv(gym.Env, ABC):
 
     # ---------------------------------------------------------------- plant handling
     def _build_plant(self, params: Any) -> None:
-        if params is self.model.params:
-            self.plant = self.model
-        else:
-            self.plant = type(self.model)(params)
-        # One call per control period: ERK4 with `substeps` sub-steps, built from f.
-        self._sim = self.plant.simulator(self.dt, self.substeps)
-        self._sim_x = self._sim.args[0]
-        self._sim_u = self._sim.args[1]
-        self._sim_out = self._sim.res[0]
+        """Simulate a plant with parameters ``params``: sets ``p`` of the simulator only.
+
+        The simulator (the env's one CasADi function) is made on the first call; later
+        calls (domain randomisation at ``reset``) just write the new parameter vector.
+        Parameters that are 0 in the first call are built as 0 (so e.g. the Pendubot's
+        friction costs nothing when absent); they stay 0 under the multiplicative
+        randomisation, and a later ``params`` that makes one nonzero rebuilds the simulator.
+        """
+        self._plant_params = params
+        if not self.model.has_parametric_form:
+            # a robot with the older _build(x, u): a model and a simulator per parameter set
+            self._plant = self.model if params is self.model.params else type(self.model)(params)
+            self._set_simulator(self._make_simulator([]))
+            return
+        p = self.model.param_vector(params)
+        pl = p.tolist()
+        if self._sim is None or any(pl[i] != 0 for i in self._sim_zeros):
+            self._sim_zeros = [i for i, v in enumerate(pl) if v == 0]
+            names = self.model.param_names
+            self._set_simulator(self._make_simulator([names[i] for i in self._sim_zeros]))
+        self._sim_p[:] = p
+        self._plant = self.model if params is self.model.params else None
+
+    def _set_simulator(self, sim: BufferedFunction) -> None:
+        self._sim = sim
+        self._sim_x, self._sim_u, self._sim_p = sim.args
+        self._sim_out = sim.res[0]
+        #: values of :meth:`_step_outputs` at the state of the last simulator call
+        self._step_extra = sim.res[1:]
+
+    def _make_simulator(self, zeros: list[str]) -> BufferedFunction:
+        """``(x, u, p) -> (x_next, *g(x_next))``: one control period of ERK4 with
+        ``substeps`` sub-steps of the parametric dynamics, plus the :meth:`_step_outputs`
+        (``zeros``: parameters built as 0, see :meth:`Model.discretize_p`)."""
+        extra = self._step_outputs()
+        if self.model.has_parametric_form:
+            F = self.model.discretize_p(self.dt, self.substeps, zeros)
+            if not extra:
+                return BufferedFunction(F)
+            x, u, p = (ca.SX.sym(n, F.size1_in(i)) for i, n in enumerate(("x", "u", "p")))
+            xn = F(x, u, p)
+        else:  # the plant's own map, with an empty p
+            x, u, p = (
+                ca.SX.sym(n, k) for n, k in (("x", self.model.nx), ("u", self.model.nu), ("p", 0))
+            )
+            xn = self.plant.discretize(self.dt, self.substeps)(x, u)
+        return BufferedFunction(
+            ca.Function(f"step_{self.model.name}", [x, u, p], [xn, *(g(xn) for g in extra)])
+        )
+
+    def _step_outputs(self) -> list[ca.Function]:
+        """Functions ``g(x) -> (n, 1)`` of the next state evaluated in the same CasADi call
+        as the step (hot-path quantities derived from the model's own expressions, e.g.
+        the quadrotors' tilt); after a step their values are ``self._step_extra``. None
+        by default."""
+        return []
+
+    @property
+    def plant_params(self) -> Any:
+        """Parameters of the simulated plant (changed by ``randomize`` at each reset)."""
+        return self._plant_params
+
+    @property
+    def plant_p(self) -> np.ndarray:
+        """The parameter vector ``p`` the plant is simulated with (a copy)."""
+        return self._sim_p.copy()
+
+    @property
+    def plant(self) -> Model:
+        """A :class:`~nmpc_gym.models.Model` of :attr:`plant_params` (the nominal model
+        without mismatch). The env never needs it (it simulates through ``p``); it is
+        built on first access after each randomised reset, for callers that want the
+        plant's own CasADi functions."""
+        if self._plant is None:
+            self._plant = type(self.model)(self._plant_params)
+        return self._plant
 
     def _randomize_plant(self) -> None:
         if not self._randomize:
@@ -141,7 +219,7 @@ class ModelEnv(gym.Env, ABC):
         base = self._plant_params_nominal
         changes = {}
         for name, rel in self._randomize.items():
-            factor = float(np.clip(1.0 + rel * self.np_random.standard_normal(), 0.5, 1.5))
+            factor = min(max(1.0 + rel * float(self.np_random.standard_normal()), 0.5), 1.5)
             changes[name] = getattr(base, name) * factor
         self._build_plant(dataclasses.replace(base, **changes))
 

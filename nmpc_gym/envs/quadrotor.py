@@ -24,16 +24,18 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, ClassVar
 
+import casadi as ca
 import numpy as np
 from gymnasium import spaces
 
 from nmpc_gym.envs.base import ModelEnv
-from nmpc_gym.models.base import Model
+from nmpc_gym.models.base import ERK4_STABILITY_REAL
 from nmpc_gym.models.quadrotor import (
     Crazyflie,
     CrazyflieParams,
     MikroKopter,
     MikroKopterParams,
+    Quadrotor,
     euler_to_quat,
 )
 
@@ -41,9 +43,6 @@ __all__ = ["CrazyflieEnv", "MikroKopterEnv", "QuadrotorEnv", "Reference", "helix
 
 #: A position reference: a point ``(3,)``, a callable ``t -> (3,)``, or samples ``(T, 3)``.
 Reference = Sequence[float] | np.ndarray | Callable[[float], Any]
-
-#: ERK4's stability limit on the negative real axis, ``|lambda| h <= 2.785``.
-_ERK4_REAL_LIMIT = 2.785
 
 _sqrt = math.sqrt
 
@@ -111,7 +110,7 @@ class QuadrotorEnv(ModelEnv):
 
     def __init__(
         self,
-        model: Model,
+        model: Quadrotor,
         dt: float | None = None,
         substeps: int | None = None,
         reference: Reference | None = (1.0, -1.0, 1.0),
@@ -262,8 +261,9 @@ class QuadrotorEnv(ModelEnv):
     # ---------------------------------------------------------------- plant / reset hooks
     def _build_plant(self, params: Any) -> None:
         super()._build_plant(params)
+        self._up_z_next = self._step_extra[0]  # up_z of the simulated next state
         h = self.dt / self.substeps
-        h_max = self._max_stable_step(self.plant)
+        h_max = self.model.max_stable_step(params)
         if h > h_max:
             raise ValueError(
                 f"{type(self).__name__}: ERK4 sub-step dt/substeps = {h:.4g} s is unstable for "
@@ -298,7 +298,13 @@ class QuadrotorEnv(ModelEnv):
         """Model-specific checks of a reset state (hook)."""
 
     # ---------------------------------------------------------------- step hooks
-    def _crash_reason(self, x: np.ndarray) -> str:
+    def _step_outputs(self) -> list[ca.Function]:
+        # the tilt of the next state, computed in the step's CasADi call (hot path)
+        return [self.model.up_z]
+
+    def _crash_reason(self, x: np.ndarray, up_z: float | None = None) -> str:
+        """Why ``x`` counts as a crash (``""``: it does not); ``up_z``: the model's
+        :attr:`~nmpc_gym.models.quadrotor.Quadrotor.up_z` of ``x`` if already known."""
         px, py, pz = x[0:3].tolist()
         if not _isfinite_all(x):
             return "non-finite"
@@ -307,7 +313,7 @@ class QuadrotorEnv(ModelEnv):
             return "ground"
         if not (xmin <= px <= xmax and ymin <= py <= ymax and pz <= zmax):
             return "arena"
-        if self._up_z(x) < self._cos_max_tilt:
+        if (self.model.up_z_numpy(x) if up_z is None else up_z) < self._cos_max_tilt:
             return "flipped"
         return self._extra_crash_reason(x)
 
@@ -318,7 +324,7 @@ class QuadrotorEnv(ModelEnv):
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
         self._ref = ref = self._reference_at(self._t)
-        crash = self._crash_reason(x)
+        crash = self._crash_reason(x, self._up_z_next.item())  # x: the simulator's output
         self._crash = crash
         if self.render_mode is not None:
             self._trail.append(x[0:3].copy())
@@ -360,18 +366,10 @@ class QuadrotorEnv(ModelEnv):
     def _observe(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:
         """The observation of raw state ``x`` with position error ``pos_err``."""
 
-    @abstractmethod
-    def _up_z(self, x: np.ndarray) -> float:
-        """Vertical component of the body z-axis (cosine of the tilt)."""
-
-    @abstractmethod
     def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
-        """Rotation matrix body -> inertial of state ``x`` (default: current state)."""
-
-    @staticmethod
-    @abstractmethod
-    def _max_stable_step(model: Model) -> float:
-        """Largest stable ERK4 sub-step [s] for ``model``."""
+        """Rotation matrix body -> inertial of state ``x`` (default: current state), from
+        the model's :attr:`~nmpc_gym.models.quadrotor.Quadrotor.body_to_inertial`."""
+        return self.model.body_to_inertial_numpy(self._x if x is None else x)
 
     # ---------------------------------------------------------------- rendering
     #: Frame size [px] of ``render()``: two square panels side by side.
@@ -536,13 +534,6 @@ class CrazyflieEnv(QuadrotorEnv):
     def __init__(self, *, params: CrazyflieParams | None = None, **kwargs: Any) -> None:
         super().__init__(Crazyflie(params), **kwargs)
 
-    @staticmethod
-    def _max_stable_step(model: Model) -> float:
-        # The norm correction k (1 - |q|^2) q has the eigenvalue -2k at |q| = 1; the
-        # rigid-body modes of (3.33) are not stiff.
-        k = float(model.params.quat_gain)
-        return _ERK4_REAL_LIMIT / (2.0 * k) if k > 0 else math.inf
-
     def _compose_state(self, pos, angles, vel, rates):  # type: ignore[no-untyped-def]
         x, _ = self.model.hover(tuple(pos))
         x[3:7] = euler_to_quat(*angles)
@@ -556,23 +547,6 @@ class CrazyflieEnv(QuadrotorEnv):
         obs[3:10] = x[3:10]
         obs[10:13] = x[10:13] * (1.0 / self.RATE_SCALE)
         return obs
-
-    def _up_z(self, x: np.ndarray) -> float:
-        qw, qz = float(x[3]), float(x[6])
-        return 2.0 * (qw * qw + qz * qz) - 1.0
-
-    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
-        """``S(q)^T`` of eq. (3.12) for the (normalised) quaternion of ``x``."""
-        x = self._x if x is None else np.asarray(x, dtype=np.float64)
-        qw, qx, qy, qz = x[3:7] / np.linalg.norm(x[3:7])
-        S = np.array(
-            [
-                [2 * (qw**2 + qx**2) - 1, 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)],
-                [2 * (qx * qy - qw * qz), 2 * (qw**2 + qy**2) - 1, 2 * (qy * qz + qw * qx)],
-                [2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 2 * (qw**2 + qz**2) - 1],
-            ]
-        )
-        return S.T
 
 
 # ============================================================================= MikroKopter
@@ -651,19 +625,15 @@ class MikroKopterEnv(QuadrotorEnv):
         self._rotor_scale = 1.0 / (self._omega_max - self._omega_hover)
         super().__init__(model, **kwargs)
 
-    @staticmethod
-    def _max_stable_step(model: Model) -> float:
-        return float(model.max_stable_step())
-
     def _check_initial_state(self, x: np.ndarray) -> None:
-        p = self.plant.params
         om = float(np.max(np.abs(x[12:16])))
-        lam = (2 * p.C_D * om + p.D) / p.J_m
         h = self.dt / self.substeps
-        if lam * h > _ERK4_REAL_LIMIT:
+        h_max = self.model.max_stable_step(self._plant_params, omega=om)
+        if h > h_max:
+            z = ERK4_STABILITY_REAL * h / h_max
             raise ValueError(
                 f"MikroKopterEnv.reset: rotor speed {om:.4g} kHz makes the ERK4 sub-step {h:.4g} s "
-                f"unstable (|lambda| h = {lam * h:.3g} > {_ERK4_REAL_LIMIT}); use more substeps"
+                f"unstable (|lambda| h = {z:.3g} > {ERK4_STABILITY_REAL:.4g}); use more substeps"
             )
 
     def _compose_state(self, pos, angles, vel, rates):  # type: ignore[no-untyped-def]
@@ -684,9 +654,6 @@ class MikroKopterEnv(QuadrotorEnv):
         obs[15:19] = (x[12:16] - self._omega_hover) * self._rotor_scale
         return obs
 
-    def _up_z(self, x: np.ndarray) -> float:
-        return math.cos(float(x[3])) * math.cos(float(x[4]))
-
     def _extra_crash_reason(self, x: np.ndarray) -> str:
         return "rotor-stall" if min(x[12:16].tolist()) < 0.0 else ""
 
@@ -698,18 +665,3 @@ class MikroKopterEnv(QuadrotorEnv):
         info["rotor_speed_violation"] = viol
         info["rotor_limit_exceeded"] = bool(viol.any())
         return info
-
-    def body_to_inertial(self, x: np.ndarray | None = None) -> np.ndarray:
-        """Matrix (3.10), ``R_z(psi) R_y(theta) R_x(phi)``, of the Euler angles of ``x``."""
-        x = self._x if x is None else np.asarray(x, dtype=np.float64)
-        phi, theta, psi = x[3:6]
-        cf, sf = math.cos(phi), math.sin(phi)
-        ct, st = math.cos(theta), math.sin(theta)
-        cp, sp = math.cos(psi), math.sin(psi)
-        return np.array(
-            [
-                [cp * ct, cp * sf * st - cf * sp, sf * sp + cf * cp * st],
-                [ct * sp, cf * cp + sf * sp * st, cf * sp * st - cp * sf],
-                [-st, ct * sf, cf * ct],
-            ]
-        )
