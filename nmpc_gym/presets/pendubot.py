@@ -149,5 +149,13 @@ class PendubotPreset(Preset):
         within ``tol`` rad of up-up; a ``bool``, or a ``bool`` array for rows ``(T, 4)``)."""
         return Pendubot.is_upright(x, tol)
 
+    def goal_error(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The configuration's offset from the swing-up goal: the wrapped angles ``(q1, q2)``
+        [rad] (``(0, 0)`` at up-up), what shaping terms such as
+        :class:`~nmpc_gym.wrappers.shaping.UprightBonus` measure."""
+        from nmpc_gym.models.base import wrap_angle
+
+        return wrap_angle(np.asarray(x, dtype=float)[:2])
+
 
 register_preset(Pendubot, PendubotPreset())
