@@ -38,6 +38,7 @@ from nmpc_gym.models.quadrotor import (
     Quadrotor,
     euler_to_quat,
 )
+from nmpc_gym.references import PositionReference, helix_reference, position_reference
 
 __all__ = ["CrazyflieEnv", "MikroKopterEnv", "QuadrotorEnv", "Reference", "helix_reference"]
 
@@ -45,44 +46,6 @@ __all__ = ["CrazyflieEnv", "MikroKopterEnv", "QuadrotorEnv", "Reference", "helix
 Reference = Sequence[float] | np.ndarray | Callable[[float], Any]
 
 _sqrt = math.sqrt
-
-
-def helix_reference(
-    radius: float = 0.3,
-    center: tuple[float, float] = (0.0, 0.0),
-    z0: float = 0.38,
-    climb_rate: float = 0.002 / 0.015,
-    period: float = 10.0,
-) -> Callable[[float], np.ndarray]:
-    """A helical position reference ``t -> (x, y, z)`` like thesis sec. 5.5.
-
-    The thesis' helix has radius 0.3 m, starts at 0.38 m and climbs 2 mm per 15 ms
-    period; its angular speed is not given, ``period`` (s per turn) sets it. The
-    helix starts at ``(center_x + radius, center_y, z0)``.
-
-    Args:
-        radius: helix radius [m].
-        center: horizontal centre ``(x, y)`` [m].
-        z0: initial height [m].
-        climb_rate: vertical speed [m/s] (default 0.002 m / 0.015 s).
-        period: duration of one turn [s].
-    """
-    for name, v in (("radius", radius), ("period", period), ("z0", z0), ("climb_rate", climb_rate)):
-        if not np.isfinite(v):
-            raise ValueError(f"helix_reference: {name} must be finite, got {v}")
-    if radius < 0 or period <= 0:
-        raise ValueError(
-            f"helix_reference: need radius >= 0 and period > 0, got {radius}, {period}"
-        )
-    cx, cy = float(center[0]), float(center[1])
-    w = 2 * math.pi / period
-
-    def ref(t: float) -> np.ndarray:
-        return np.array(
-            [cx + radius * math.cos(w * t), cy + radius * math.sin(w * t), z0 + climb_rate * t]
-        )
-
-    return ref
 
 
 class QuadrotorEnv(ModelEnv):
@@ -203,51 +166,13 @@ class QuadrotorEnv(ModelEnv):
 
     def _set_reference(self, reference: Reference) -> None:
         """Validate and store a reference (point, callable or ``(T, 3)`` samples)."""
-        self._ref_fun: Callable[[float], Any] | None = None
-        self._ref_samples: np.ndarray | None = None
-        self._ref_point: np.ndarray | None = None
-        if callable(reference):
-            self._ref_fun = reference
-            self._check_point(reference(0.0), "reference(0.0)")
-            return
-        try:
-            arr = np.asarray(reference, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"{type(self).__name__}: reference must be a (3,) point, a (T, 3) array or a "
-                f"callable t -> (3,), got {reference!r}"
-            ) from exc
-        if arr.shape == (3,):
-            self._ref_point = self._check_point(arr, "reference")
-        elif arr.ndim == 2 and arr.shape[1] == 3 and arr.shape[0] >= 1:
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(f"{type(self).__name__}: reference samples must be finite")
-            self._ref_samples = arr.copy()
-        else:
-            raise ValueError(
-                f"{type(self).__name__}: reference must be a (3,) point, a (T, 3) array or a "
-                f"callable t -> (3,), got shape {arr.shape}"
-            )
+        self._ref_of: PositionReference = position_reference(
+            reference, self.reference_dt, f"{type(self).__name__}: reference"
+        )
 
     def _reference_at(self, t: float) -> np.ndarray:
         """Reference position at time ``t`` [s] (samples: interpolated linearly, then held)."""
-        if self._ref_point is not None:
-            return self._ref_point
-        if self._ref_samples is not None:
-            s = self._ref_samples
-            k = t / self.reference_dt
-            i = int(k)
-            if i >= len(s) - 1:
-                return s[-1]
-            a = k - i
-            return s[i] if a == 0.0 else (1.0 - a) * s[i] + a * s[i + 1]
-        assert self._ref_fun is not None
-        r = np.asarray(self._ref_fun(t), dtype=np.float64)
-        if r.shape != (3,):
-            raise ValueError(
-                f"{type(self).__name__}: reference({t:.4g}) must return shape (3,), got {r.shape}"
-            )
-        return r
+        return self._ref_of(t)
 
     @property
     def reference(self) -> np.ndarray:
@@ -428,10 +353,11 @@ class QuadrotorEnv(ModelEnv):
 
     def _future_reference(self) -> np.ndarray | None:
         """Reference samples for drawing (none for a fixed point)."""
-        if self._ref_point is not None:
+        ref = self._ref_of
+        if ref.point is not None:
             return None
-        if self._ref_samples is not None:
-            return self._ref_samples[:: max(len(self._ref_samples) // 200, 1)]
+        if ref.samples is not None:
+            return ref.samples[:: max(len(ref.samples) // 200, 1)]
         ts = self._t + np.linspace(0.0, 5.0, 60)
         return np.array([self._reference_at(float(t)) for t in ts])
 
