@@ -23,6 +23,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -40,6 +41,7 @@ __all__ = [
 ]
 
 StateMap = np.ndarray | Callable[[np.ndarray], np.ndarray]
+_TWO_PI = 2.0 * math.pi
 
 
 def wrap_angles(e: np.ndarray, indices: Sequence[int]) -> np.ndarray:
@@ -189,10 +191,10 @@ class LQR:
         # overhead on the few-state systems an LQR balances
         self._scalar = state_map is None and model.nx * model.nu <= 64
         self._xeq_list = self.x_eq.tolist()
-        self._ueq_list = self.u_eq.tolist()
-        self._k_rows = self.K.tolist()
-        self._umin_list = self.u_min.tolist()
-        self._umax_list = self.u_max.tolist()
+        self._wrap_mask = [i in self.angle_indices for i in range(model.nx)]
+        self._rows = list(
+            zip(self.u_eq.tolist(), self.K.tolist(), self.u_min.tolist(), self.u_max.tolist())  # noqa: B905
+        )
 
     def error(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Reduced error ``z(x)`` the gain acts on."""
@@ -213,16 +215,17 @@ class LQR:
     def __call__(self, x: Sequence[float] | np.ndarray) -> np.ndarray:
         """Control ``u = sat(u_eq - K z(x))`` for the raw state ``x``."""
         if self._scalar:
-            e = [float(xi) - xe for xi, xe in zip(x, self._xeq_list, strict=True)]
-            for i in self.angle_indices:
-                e[i] = wrap_angle(e[i])
-            u = [
-                ue - sum(k * ei for k, ei in zip(row, e, strict=True))
-                for ue, row in zip(self._ueq_list, self._k_rows, strict=True)
-            ]
-            if self.saturate:
-                bounds = zip(u, self._umin_list, self._umax_list, strict=True)
-                u = [min(max(ui, lo), hi) for ui, lo, hi in bounds]
+            e = []
+            xs = x.tolist() if type(x) is np.ndarray else [float(v) for v in x]
+            for xi, xe, wrap in zip(xs, self._xeq_list, self._wrap_mask):  # noqa: B905
+                d = xi - xe
+                e.append((d + math.pi) % _TWO_PI - math.pi if wrap else d)  # wrap_angle inlined
+            u = []
+            for ue, row, lo, hi in self._rows:
+                acc = ue
+                for k, d in zip(row, e):  # noqa: B905
+                    acc -= k * d
+                u.append((lo if acc < lo else (hi if acc > hi else acc)) if self.saturate else acc)
             return np.array(u)
         u = self.unsaturated(x)
         if self.saturate:
