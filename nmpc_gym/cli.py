@@ -18,9 +18,9 @@ def _demo(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def _train(args: argparse.Namespace, rest: list[str]) -> int:
-    from nmpc_gym.train.__main__ import main as train_main
+    from nmpc_gym.train.cli import main as train_main
 
-    return int(train_main(rest) or 0)
+    return int(train_main(rest, prog="nmpc-gym train") or 0)
 
 
 def _swingup(args: argparse.Namespace, rest: list[str]) -> int:

@@ -1,9 +1,13 @@
-"""Command line of :mod:`nmpc_gym.train`: ``python -m nmpc_gym.train ddpg ...``.
+"""Command line of :mod:`nmpc_gym.train`: ``nmpc-gym train`` or ``python -m nmpc_gym.train``.
 
-Example::
+The ``ddpg`` options are generated from the fields of :class:`~nmpc_gym.train.DDPGConfig`
+(flag ``--field-name``, type and default from the annotation and the default, help from
+the field's docstring entry, aliases and choices from its metadata), so every field is an
+option and no option restates one. Example::
 
-    python -m nmpc_gym.train ddpg --env nmpc_gym/Pendubot-v0 --steps 100000 \\
-        --seed 0 --out runs/ddpg --net 64 64 --noise 0.3 --limit-penalty 1.0
+    nmpc-gym train ddpg --env nmpc_gym/Pendubot-v0 --steps 100000 --seed 0 \\
+        --out runs/ddpg --net 64 64 --noise 0.3 --limit-penalty 1.0 \\
+        --env-kwargs '{"dt": 0.02, "params": {"m1": 0.3, "u_max": 6.0}}'
 """
 
 from __future__ import annotations
@@ -12,200 +16,138 @@ import argparse
 import json
 import shlex
 import sys
+import typing
 from collections.abc import Sequence
+from dataclasses import MISSING, Field, fields
 from typing import Any
 
-from nmpc_gym.train.ddpg import DDPGConfig, train_ddpg
+from nmpc_gym.train.config import SELECT_ON, DDPGConfig, field_help
+from nmpc_gym.train.provenance import portable_path
 
-__all__ = ["add_ddpg_arguments", "build_parser", "config_from_args", "main"]
+__all__ = [
+    "ENV_SHORTHANDS",
+    "add_ddpg_arguments",
+    "build_parser",
+    "config_from_args",
+    "config_to_argv",
+    "main",
+]
+
+#: Shorthand options for env keyword arguments (merged into ``--env-kwargs``): the
+#: Pendubot's reward weights, as the recorded commands of the shipped policies use them.
+ENV_SHORTHANDS = {
+    "limit_penalty": "env reward weight on exceeding the velocity limits (Pendubot)",
+    "velocity_penalty": "env reward weight on |dq|^2 (Pendubot)",
+}
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({exc}): {text!r}") from exc
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object, got {text!r}")
+    return value
+
+
+def _cli_fields() -> list[Field[Any]]:
+    return [f for f in fields(DDPGConfig) if f.metadata.get("cli", True)]
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _default(f: Field[Any]) -> Any:
+    return f.default_factory() if f.default is MISSING else f.default  # type: ignore[misc]
+
+
+def _argument(annotation: Any, default: Any) -> dict[str, Any]:
+    """argparse keywords of a field of type ``annotation``."""
+    args = typing.get_args(annotation)
+    if type(None) in args:  # X | None
+        (annotation,) = (a for a in args if a is not type(None))
+    origin = typing.get_origin(annotation)
+    if annotation is bool:
+        return {"action": argparse.BooleanOptionalAction, "default": default}
+    if origin is list:
+        (item,) = typing.get_args(annotation)
+        return {"type": item, "nargs": "+", "default": list(default), "metavar": "N"}
+    if origin is dict or annotation is dict:
+        return {"type": _json_object, "default": dict(default), "metavar": "JSON"}
+    if annotation in (int, float, str):
+        return {"type": annotation, "default": default}
+    raise TypeError(f"add_ddpg_arguments: no CLI type for {annotation!r}")
 
 
 def add_ddpg_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the DDPG options to ``p`` (reused by the ``nmpc-gym train`` subcommand)."""
-    d = DDPGConfig()
-    p.add_argument("--env", default=d.env_id, help="Gymnasium env id (default: %(default)s)")
-    p.add_argument(
-        "--steps", type=int, default=d.steps, help="total env steps (default: %(default)s)"
-    )
-    p.add_argument("--seed", type=int, default=d.seed, help="seed (default: %(default)s)")
-    p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
-    p.add_argument(
-        "--net", type=int, nargs="+", default=d.net, help="hidden layers (default: 64 64)"
-    )
-    p.add_argument(
-        "--noise",
-        type=float,
-        default=d.noise,
-        help="Gaussian action-noise std, normalised action (default: %(default)s)",
-    )
-    p.add_argument(
-        "--lr", type=float, default=d.learning_rate, help="learning rate (default: %(default)s)"
-    )
-    p.add_argument(
-        "--buffer-size",
-        type=int,
-        default=d.buffer_size,
-        help="replay buffer (default: %(default)s)",
-    )
-    p.add_argument(
-        "--batch-size", type=int, default=d.batch_size, help="minibatch (default: %(default)s)"
-    )
-    p.add_argument("--gamma", type=float, default=d.gamma, help="discount (default: %(default)s)")
-    p.add_argument("--tau", type=float, default=d.tau, help="target update (default: %(default)s)")
-    p.add_argument(
-        "--train-freq",
-        type=int,
-        default=d.train_freq,
-        help="steps per update (default: %(default)s)",
-    )
-    p.add_argument(
-        "--gradient-steps",
-        type=int,
-        default=d.gradient_steps,
-        help="gradient steps per update (default: %(default)s)",
-    )
-    p.add_argument(
-        "--learning-starts",
-        type=int,
-        default=d.learning_starts,
-        help="random steps before learning (default: %(default)s)",
-    )
-    p.add_argument(
-        "--limit-penalty",
-        type=float,
-        default=None,
-        help="env reward weight on exceeding the velocity limits (Pendubot)",
-    )
-    p.add_argument(
-        "--velocity-penalty",
-        type=float,
-        default=None,
-        help="env reward weight on |dq|^2 (Pendubot)",
-    )
-    p.add_argument(
-        "--env-kwargs",
-        type=json.loads,
-        default={},
-        help="JSON dict of extra gym.make keyword arguments",
-    )
-    p.add_argument(
-        "--eval-every",
-        type=int,
-        default=d.eval_every,
-        help="steps between evaluations, 0: only at the end (default: %(default)s)",
-    )
-    p.add_argument(
-        "--eval-episodes",
-        type=int,
-        default=d.eval_episodes,
-        help="seeded episodes per evaluation (default: %(default)s)",
-    )
-    p.add_argument(
-        "--eval-seed",
-        type=int,
-        default=d.eval_seed,
-        help="first evaluation seed (default: %(default)s)",
-    )
-    p.add_argument(
-        "--final-episodes",
-        type=int,
-        default=d.final_episodes,
-        help="fresh-seed episodes to re-evaluate the best checkpoint (default: %(default)s)",
-    )
-    p.add_argument(
-        "--final-seed",
-        type=int,
-        default=d.final_seed,
-        help="first final seed (default: %(default)s)",
-    )
-    p.add_argument(
-        "--checkpoint-every",
-        type=int,
-        default=None,
-        help="steps between checkpoints, 0: none (default: = --eval-every)",
-    )
-    p.add_argument("--init-from", default=None, help="start from the weights of this SB3 DDPG zip")
-    p.add_argument(
-        "--select-min-success",
-        type=float,
-        default=d.select_min_success,
-        help="best checkpoint: smallest velocity violation among evaluations with at least "
-        "this success rate (default: %(default)s)",
-    )
-    p.add_argument(
-        "--upright-bonus",
-        type=float,
-        default=d.upright_bonus,
-        help="training reward term B exp(-(q1^2+q2^2)/(2 w^2)) at up-up (default: %(default)s)",
-    )
-    p.add_argument(
-        "--bonus-width",
-        type=float,
-        default=d.bonus_width,
-        help="its width w [rad] (default: %(default)s)",
-    )
-    p.add_argument(
-        "--no-eval-lqr",
-        action="store_true",
-        help="skip the evaluations with the LQR switch near up-up",
-    )
-    p.add_argument(
-        "--select-on",
-        choices=("alone", "lqr", "both"),
-        default=d.select_on,
-        help="evaluation that picks the best checkpoint (default: %(default)s)",
-    )
-    p.add_argument(
-        "--lqr-assist",
-        action="store_true",
-        help="train with the LQR switch near up-up in the loop (use --select-on lqr)",
-    )
-    p.add_argument(
-        "--prefill-steps",
-        type=int,
-        default=d.prefill_steps,
-        help="fill the replay buffer with this many steps of the initial actor plus noise "
-        "before learning (fine-tuning; use with --learning-starts 0) (default: %(default)s)",
-    )
-    p.add_argument(
-        "--critic-warmup",
-        type=int,
-        default=d.critic_warmup,
-        help="critic-only gradient steps before learning (default: %(default)s)",
-    )
-    p.add_argument(
-        "--policy-delay",
-        type=int,
-        default=d.policy_delay,
-        help="critic updates per actor update (default: %(default)s)",
-    )
-    p.add_argument(
-        "--bc-weight",
-        type=float,
-        default=d.bc_weight,
-        help="anchor the actor to the initial (--init-from) actor: weight of "
-        "mean((pi - pi_0)^2) in the actor loss, Q normalised as in TD3+BC (default: %(default)s)",
-    )
-    p.add_argument(
-        "--fresh-optimizers",
-        action="store_true",
-        help="with --init-from: new Adam optimizers instead of the zip's moment estimates",
-    )
-    p.add_argument("--note", default=None, help="free text recorded in the policy card")
-    p.add_argument("--tensorboard", default=None, help="tensorboard log directory")
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity")
+    """Add one option per :class:`DDPGConfig` field (and :data:`ENV_SHORTHANDS`) to ``p``."""
+    hints = typing.get_type_hints(DDPGConfig)
+    helps = field_help()
+    for f in _cli_fields():
+        kw = _argument(hints[f.name], _default(f))
+        text = helps[f.name].rstrip(".").replace("%", "%%")
+        if kw.get("action") is not argparse.BooleanOptionalAction:
+            text += " (default: %(default)s)"
+        if "choices" in f.metadata:
+            kw["choices"] = f.metadata["choices"]
+        p.add_argument(_flag(f.name), *f.metadata.get("aliases", ()), dest=f.name, help=text, **kw)
+    for name, text in ENV_SHORTHANDS.items():
+        p.add_argument(
+            _flag(name), type=float, default=None, help=f"{text}; shorthand of --env-kwargs"
+        )
     return p
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``python -m nmpc_gym.train`` parser (one subcommand per algorithm)."""
+def config_from_args(args: argparse.Namespace, command: str | None = None) -> DDPGConfig:
+    """The :class:`DDPGConfig` of parsed ``ddpg`` arguments (:data:`ENV_SHORTHANDS` merged
+    into ``env_kwargs``)."""
+    kw = {f.name: getattr(args, f.name) for f in _cli_fields()}
+    env_kwargs = dict(kw["env_kwargs"])
+    for name in ENV_SHORTHANDS:
+        if getattr(args, name, None) is not None:
+            env_kwargs[name] = getattr(args, name)
+    kw["env_kwargs"] = env_kwargs
+    kw["net"] = list(kw["net"])
+    return DDPGConfig(**kw, command=command)
+
+
+def config_to_argv(config: DDPGConfig) -> list[str]:
+    """The ``ddpg`` arguments that give ``config`` (fields that differ from their default;
+    path fields relative, see :func:`~nmpc_gym.train.provenance.portable_path`)."""
+    argv: list[str] = []
+    for f in _cli_fields():
+        value, default = getattr(config, f.name), _default(f)
+        if value == default:
+            continue
+        flag = _flag(f.name)
+        if isinstance(value, bool):
+            argv.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, list):
+            argv += [flag, *(str(v) for v in value)]
+        elif isinstance(value, dict):
+            argv += [flag, json.dumps(value)]
+        elif value is None:
+            raise ValueError(f"config_to_argv: {f.name}=None has no option (default {default!r})")
+        else:
+            argv += [flag, portable_path(value) if f.metadata.get("path") else str(value)]
+    return argv
+
+
+def build_parser(prog: str = "python -m nmpc_gym.train") -> argparse.ArgumentParser:
+    """The training parser (``ddpg`` and the ``ship``, ``select``, ``plot`` tools)."""
     parser = argparse.ArgumentParser(
-        prog="python -m nmpc_gym.train", description=__doc__.splitlines()[0]
+        prog=prog,
+        description="Train reference policies (ddpg) and manage runs (select, ship, plot).",
     )
     sub = parser.add_subparsers(dest="algo", required=True)
     add_ddpg_arguments(
-        sub.add_parser("ddpg", help="stable-baselines3 DDPG with periodic swing-up evaluation")
+        sub.add_parser(
+            "ddpg",
+            help="stable-baselines3 DDPG with periodic swing-up evaluation",
+            description="Train a DDPG reference policy (nmpc_gym.train.train_ddpg).",
+        )
     )
     sp = sub.add_parser("ship", help="copy a run's best model and card into nmpc_gym/policies/data")
     sp.add_argument("run", help="run directory")
@@ -213,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--data-dir", default=None, help="destination (default: the package data)")
     rp = sub.add_parser("select", help="re-select a run's best checkpoint with another criterion")
     rp.add_argument("run", help="run directory")
-    rp.add_argument("--select-on", choices=("alone", "lqr", "both"), default="both")
+    rp.add_argument("--select-on", choices=SELECT_ON, default="both")
     rp.add_argument("--select-min-success", type=float, default=0.95)
     rp.add_argument("--out", default=None, help="output directory (default: RUN/selected_<rule>)")
     rp.add_argument("--final-episodes", type=int, default=50)
@@ -224,66 +166,47 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def config_from_args(args: argparse.Namespace, command: str | None = None) -> DDPGConfig:
-    """Turn parsed arguments into a :class:`DDPGConfig`."""
-    env_kwargs: dict[str, Any] = dict(args.env_kwargs)
-    if not isinstance(args.env_kwargs, dict):
-        raise ValueError(f"--env-kwargs must be a JSON object, got {args.env_kwargs!r}")
-    if args.limit_penalty is not None:
-        env_kwargs["limit_penalty"] = args.limit_penalty
-    if args.velocity_penalty is not None:
-        env_kwargs["velocity_penalty"] = args.velocity_penalty
-    return DDPGConfig(
-        env_id=args.env,
-        steps=args.steps,
-        seed=args.seed,
-        out=args.out,
-        net=list(args.net),
-        noise=args.noise,
-        learning_rate=args.lr,
-        buffer_size=args.buffer_size,
-        batch_size=args.batch_size,
-        gamma=args.gamma,
-        tau=args.tau,
-        train_freq=args.train_freq,
-        gradient_steps=args.gradient_steps,
-        learning_starts=args.learning_starts,
-        env_kwargs=env_kwargs,
-        eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes,
-        eval_seed=args.eval_seed,
-        final_episodes=args.final_episodes,
-        final_seed=args.final_seed,
-        checkpoint_every=args.checkpoint_every,
-        tensorboard=args.tensorboard,
-        progress=not args.no_progress,
-        verbose=args.verbose,
-        command=command,
-        init_from=args.init_from,
-        upright_bonus=args.upright_bonus,
-        bonus_width=args.bonus_width,
-        note=args.note,
-        eval_lqr=not args.no_eval_lqr,
-        select_on=args.select_on,
-        lqr_assist=args.lqr_assist,
-        select_min_success=args.select_min_success,
-        prefill_steps=args.prefill_steps,
-        critic_warmup=args.critic_warmup,
-        policy_delay=args.policy_delay,
-        bc_weight=args.bc_weight,
-        fresh_optimizers=args.fresh_optimizers,
+def _print_ddpg(m: dict[str, Any], config: DDPGConfig) -> None:
+    sel, fin = m["selection_evaluation"], m["final_evaluation"]
+    print(
+        f"wall time {m['wall_time_s']:.0f} s, {m['steps_per_s']:.0f} steps/s; "
+        f"best at step {m['best_step']}"
     )
+    if sel:
+        print(
+            f"selection ({config.eval_episodes} eps): success {sel['success_rate']:.2f}, "
+            f"peak |dq| {sel['peak_dq1']:.2f}/{sel['peak_dq2']:.2f} rad/s"
+        )
+    if fin:
+        print(
+            f"final ({config.final_episodes} fresh eps): success {fin['success_rate']:.2f}, "
+            f"peak |dq| {fin['peak_dq1']:.2f}/{fin['peak_dq2']:.2f} rad/s, "
+            f"median swing-up {fin['median_swingup_time']} s"
+        )
+    fl = m.get("final_evaluation_with_lqr")
+    if fl:
+        print(
+            f"final with LQR switch: success {fl['success_rate']:.2f}, "
+            f"peak |dq| {fl['peak_dq1']:.2f}/{fl['peak_dq2']:.2f} rad/s"
+        )
+    print(f"written to {config.out}")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns the process exit code."""
+def main(argv: Sequence[str] | None = None, prog: str = "python -m nmpc_gym.train") -> int:
+    """Entry point; returns the process exit code.
+
+    Args:
+        argv: the arguments (default: ``sys.argv[1:]``).
+        prog: the program name shown in the usage and recorded in the card's command
+            (``nmpc-gym train`` when called through the ``nmpc-gym`` command).
+    """
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = build_parser().parse_args(argv)
-    command = "python -m nmpc_gym.train " + " ".join(shlex.quote(a) for a in argv)
+    args = build_parser(prog).parse_args(argv)
+    command = f"{prog} {shlex.join(argv)}"
     if args.algo == "select":
         import torch
 
-        from nmpc_gym.train.select import reselect
+        from nmpc_gym.train.selection import reselect
 
         torch.set_num_threads(1)
         card = reselect(
@@ -312,29 +235,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print(f"written {plot_curve(args.run, args.out)}")
         return 0
+    from nmpc_gym.train.ddpg import train_ddpg
+
     config = config_from_args(args, command)
-    m = train_ddpg(config)
-    sel, fin = m["selection_evaluation"], m["final_evaluation"]
-    print(
-        f"wall time {m['wall_time_s']:.0f} s, {m['steps_per_s']:.0f} steps/s; "
-        f"best at step {m['best_step']}"
-    )
-    if sel:
-        print(
-            f"selection ({config.eval_episodes} eps): success {sel['success_rate']:.2f}, "
-            f"peak |dq| {sel['peak_dq1']:.2f}/{sel['peak_dq2']:.2f} rad/s"
-        )
-    if fin:
-        print(
-            f"final ({config.final_episodes} fresh eps): success {fin['success_rate']:.2f}, "
-            f"peak |dq| {fin['peak_dq1']:.2f}/{fin['peak_dq2']:.2f} rad/s, "
-            f"median swing-up {fin['median_swingup_time']} s"
-        )
-    fl = m.get("final_evaluation_with_lqr")
-    if fl:
-        print(
-            f"final with LQR switch: success {fl['success_rate']:.2f}, "
-            f"peak |dq| {fl['peak_dq1']:.2f}/{fl['peak_dq2']:.2f} rad/s"
-        )
-    print(f"written to {config.out}")
+    _print_ddpg(train_ddpg(config), config)
     return 0

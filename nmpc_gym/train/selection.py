@@ -1,0 +1,278 @@
+"""Evaluating checkpoints and choosing the best: the rule used during training and after.
+
+* :func:`deterministic_actor` turns an SB3 model into a fast numpy actor;
+  :func:`with_lqr_switch` puts the robot's LQR switch (its preset's) around it;
+* :func:`evaluate_checkpoint` evaluates a model alone and with the switch on the same seeds;
+* :func:`combine_evaluations` and :func:`selection_key` are the selection rule of
+  :class:`~nmpc_gym.train.DDPGConfig` (``select_on``, ``select_min_success``);
+* :func:`reselect` applies another rule to a finished run's curve and checkpoints:
+  ``python -m nmpc_gym.train select RUN --select-on both`` picks the checkpoint from
+  ``evaluations.csv`` (which holds, for each checkpoint, the figures alone and with the LQR
+  switch), re-evaluates it on fresh seeds, and writes a complete run directory
+  (``best_model.zip``, ``policy.json``, ``evaluations.csv``, ``metrics.json``) that ``ship``
+  accepts. Nothing is retrained.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from nmpc_gym.evaluation import SwingUpEvaluation, evaluate_swingup
+from nmpc_gym.train.config import SELECT_ON
+from nmpc_gym.train.env_util import make_train_env
+from nmpc_gym.train.plot import read_curve
+from nmpc_gym.train.provenance import portable_command, portable_path
+
+__all__ = [
+    "LQR_COLUMNS",
+    "combine_evaluations",
+    "deterministic_actor",
+    "evaluate_checkpoint",
+    "reselect",
+    "selection_key",
+    "with_lqr_switch",
+]
+
+#: Figures of the evaluation with the LQR switch kept in the curve (as ``lqr_<name>``).
+LQR_COLUMNS = (
+    "success_rate",
+    "peak_dq1",
+    "peak_dq2",
+    "max_violation_dq1",
+    "max_violation_dq2",
+    "median_swingup_time",
+)
+
+
+def deterministic_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic actor of an SB3 TD3/DDPG ``model`` in numpy, else its ``predict``.
+
+    Same actions as ``model.predict(obs, deterministic=True)`` (to float rounding) at a
+    fraction of the cost, so evaluations take little of the training time.
+    """
+    from nmpc_gym.policies.mlp import ReferencePolicy
+
+    try:
+        return ReferencePolicy.from_sb3(model)
+    except (TypeError, ValueError):
+        return lambda obs: model.predict(obs, deterministic=True)[0]
+
+
+def with_lqr_switch(act: Callable[[np.ndarray], Any], env: gym.Env) -> Any:
+    """``act`` (an observation policy in ``env``'s, possibly normalised, action units)
+    switched to the robot's LQR inside its preset's switch region.
+
+    The LQR and switch are ``preset_for(model).lqr(model, dt)`` / ``.switch()`` of
+    ``env.unwrapped``, the observation map ``observation_for(env)``; the LQR's physical
+    input is mapped linearly onto ``env.action_space`` (the identity without
+    ``RescaleAction``).
+
+    Returns:
+        A state-feedback :class:`~nmpc_gym.policies.SwitchingController` (raw state ->
+        action of ``env``).
+
+    Raises:
+        TypeError: if the env's preset has no ``lqr`` / ``switch``.
+    """
+    from nmpc_gym.policies import SwitchingController, observation_for
+    from nmpc_gym.presets import preset_for
+
+    base = env.unwrapped
+    preset = preset_for(base.model)
+    if not (callable(getattr(preset, "lqr", None)) and callable(getattr(preset, "switch", None))):
+        raise TypeError(
+            f"with_lqr_switch: the preset of {type(base).__name__} ({type(preset).__name__}) "
+            "has no lqr / switch"
+        )
+    lqr = preset.lqr(base.model, base.dt)
+    lo, hi = base.action_space.low.astype(float), base.action_space.high.astype(float)
+    alo, ahi = env.action_space.low.astype(float), env.action_space.high.astype(float)
+
+    def lqr_in_env_units(x: np.ndarray) -> np.ndarray:
+        return alo + (ahi - alo) * (lqr(x) - lo) / (hi - lo)
+
+    return SwitchingController(act, lqr_in_env_units, preset.switch(), observe=observation_for(env))
+
+
+def evaluate_checkpoint(
+    model: Any,
+    env: gym.Env,
+    n_episodes: int,
+    seed: int,
+    with_lqr: bool = True,
+) -> tuple[SwingUpEvaluation, SwingUpEvaluation | None]:
+    """Swing-up evaluations of ``model``'s deterministic actor on ``env``, alone and (with
+    ``with_lqr``) with the LQR switch, both on the seeds ``seed, seed + 1, ...``."""
+    act = deterministic_actor(model)
+    alone = evaluate_swingup(act, env, n_episodes, seed)
+    lqr = None
+    if with_lqr:
+        lqr = evaluate_swingup(
+            with_lqr_switch(act, env), env, n_episodes, seed, state_feedback=True
+        )
+    return alone, lqr
+
+
+def selection_key(ev: SwingUpEvaluation, min_success: float = 1.0) -> tuple[float, ...]:
+    """Sort key of the selection rule (larger is better).
+
+    Evaluations with ``success_rate >= min_success`` rank above all others and among
+    themselves by the smaller velocity-limit violation (``max_violation_dq1 +
+    max_violation_dq2``), then the success rate, then the mean return; below the
+    threshold the success rate ranks first, then the smaller violation, then the return.
+    """
+    viol = ev.max_violation_dq1 + ev.max_violation_dq2
+    if ev.success_rate >= min_success - 1e-12:
+        return (1.0, -viol, ev.success_rate, ev.mean_return)
+    return (0.0, ev.success_rate, -viol, ev.mean_return)
+
+
+def combine_evaluations(
+    alone: SwingUpEvaluation, lqr: SwingUpEvaluation | None, select_on: str
+) -> SwingUpEvaluation:
+    """The evaluation a checkpoint is selected on: ``alone``, ``lqr`` or the worse of ``both``
+    (smaller success rate and return, larger violations)."""
+    if select_on not in SELECT_ON:
+        raise ValueError(f"select_on must be one of {SELECT_ON}, got {select_on!r}")
+    if select_on == "alone":
+        return alone
+    if lqr is None:
+        raise ValueError(f"select_on={select_on!r} needs the evaluation with the LQR switch")
+    if select_on == "lqr":
+        return lqr
+    return dataclasses.replace(
+        alone,
+        success_rate=min(alone.success_rate, lqr.success_rate),
+        max_violation_dq1=max(alone.max_violation_dq1, lqr.max_violation_dq1),
+        max_violation_dq2=max(alone.max_violation_dq2, lqr.max_violation_dq2),
+        mean_return=min(alone.mean_return, lqr.mean_return),
+    )
+
+
+def _row_evaluation(row: dict[str, Any], prefix: str) -> SwingUpEvaluation:
+    """The aggregate figures of one curve row (``prefix`` ``""`` or ``"lqr_"``)."""
+
+    def g(k: str) -> float:
+        v = row.get(prefix + k)
+        return float(v) if v is not None else 0.0
+
+    return SwingUpEvaluation(
+        success_rate=g("success_rate"),
+        n_episodes=int(row.get("n_episodes") or 0),
+        mean_return=float(row.get("mean_return") or 0.0),
+        peak_dq1=g("peak_dq1"),
+        peak_dq2=g("peak_dq2"),
+        median_peak_dq1=0.0,
+        median_peak_dq2=0.0,
+        max_violation_dq1=g("max_violation_dq1"),
+        max_violation_dq2=g("max_violation_dq2"),
+        median_swingup_time=row.get(prefix + "median_swingup_time"),
+        max_swingup_time=None,
+        wall_time=0.0,
+    )
+
+
+def reselect(
+    run_dir: str | Path,
+    select_on: str = "both",
+    min_success: float = 0.95,
+    out: str | Path | None = None,
+    final_episodes: int = 50,
+    final_seed: int = 20_000,
+    command: str | None = None,
+) -> dict[str, Any]:
+    """Pick a run's checkpoint by ``select_on`` from its curve; re-evaluate; write a run dir.
+
+    Args:
+        run_dir: a finished (or interrupted) training run with ``checkpoints/`` and
+            ``evaluations.csv`` (and ``policy.json`` or ``run.json``).
+        select_on: ``"alone"``, ``"lqr"`` or ``"both"``.
+        min_success: success threshold of the selection rule.
+        out: output directory (default ``RUN/selected_<select_on>``).
+        final_episodes, final_seed: fresh-seed re-evaluation of the chosen checkpoint.
+        command: the command line, recorded in the card (paths made portable).
+
+    Returns:
+        The new card.
+    """
+    from stable_baselines3 import DDPG
+
+    if select_on not in SELECT_ON:
+        raise ValueError(f"reselect: select_on must be one of {SELECT_ON}, got {select_on!r}")
+    run = Path(run_dir)
+    rows = read_curve(run)
+    if select_on != "alone" and (not rows or "lqr_success_rate" not in rows[0]):
+        raise ValueError(f"reselect: {run}/evaluations.csv has no lqr_* columns")
+    ck = {int(p.stem.split("_")[1]): p for p in (run / "checkpoints").glob("step_*.zip")}
+    cands = [r for r in rows if int(r["step"]) in ck]
+    if not cands:
+        raise FileNotFoundError(f"reselect: no checkpoint of {run} matches its evaluations")
+
+    def key(r: dict[str, Any]) -> tuple[float, ...]:
+        lqr = _row_evaluation(r, "lqr_") if select_on != "alone" else None
+        return selection_key(
+            combine_evaluations(_row_evaluation(r, ""), lqr, select_on), min_success
+        )
+
+    best = max(cands, key=key)
+    step = int(best["step"])
+    src = run / "policy.json" if (run / "policy.json").exists() else run / "run.json"
+    rec = json.loads(src.read_text())
+    card = dict(rec) if src.name == "policy.json" else {"command": rec["command"]}
+    hp = dict(card.get("hyperparameters") or rec.get("config") or {})
+    t0 = time.perf_counter()
+    dst = Path(out) if out is not None else run / f"selected_{select_on}"
+    dst.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(ck[step], dst / "best_model.zip")
+    shutil.copyfile(run / "evaluations.csv", dst / "evaluations.csv")
+    env = make_train_env(
+        hp["env_id"], hp.get("env_kwargs") or {}, hp.get("upright_bonus", 0.0),
+        hp.get("bonus_width", 0.1),
+    )  # fmt: skip
+    fin, fin_lqr = evaluate_checkpoint(
+        DDPG.load(dst / "best_model.zip", device="cpu"), env, final_episodes, final_seed
+    )
+    assert fin_lqr is not None
+    base = env.unwrapped
+    env.close()
+    hp["select_on"], hp["select_min_success"] = select_on, min_success
+    card.update(
+        {
+            "env_id": hp["env_id"],
+            "env_kwargs": hp.get("env_kwargs") or {},
+            "action_low": base.action_space.low.astype(float).tolist(),
+            "action_high": base.action_space.high.astype(float).tolist(),
+            "dt": float(base.dt),
+            "best_step": step,
+            "hyperparameters": hp,
+            "selection_evaluation": best,
+            "final_evaluation": fin.summary(),
+            "final_evaluation_with_lqr": fin_lqr.summary(),
+            "reselection": {
+                "command": portable_command(command) if command is not None else None,
+                "from_run": portable_path(run),
+                "select_on": select_on,
+                "min_success": min_success,
+                "wall_time_s": time.perf_counter() - t0,
+            },
+        }
+    )
+    card.setdefault("algorithm", "DDPG (stable-baselines3)")
+    (dst / "policy.json").write_text(json.dumps(card, indent=2) + "\n")
+    metrics = {
+        **card,
+        "curve": rows,
+        "final_evaluation_episodes": fin.to_dict()["episodes"],
+        "final_evaluation_with_lqr_episodes": fin_lqr.to_dict()["episodes"],
+    }
+    (dst / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return card
