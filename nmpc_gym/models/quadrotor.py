@@ -186,7 +186,8 @@ class Quadrotor(Model):
 
     @property
     def hover_speed(self) -> float:
-        """Propeller speed at which the four rotors carry the weight (model units)."""
+        """Rotor speed at which the four rotors carry the weight, ``sqrt(m g / (4 C_T))``
+        (Crazyflie: krpm, MikroKopter: kHz)."""
         p = self.params
         return float(np.sqrt(p.m * p.g / (4 * p.C_T)))
 
