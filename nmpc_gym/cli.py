@@ -37,13 +37,9 @@ def _bench(args: argparse.Namespace, rest: list[str]) -> int:
 
 
 def _crazyflie(args: argparse.Namespace, rest: list[str]) -> int:
-    from nmpc_gym.experiments.crazyflie import run_experiment
+    from nmpc_gym.experiments.crazyflie import run
 
-    run_experiment(
-        args.name, args.out, quick=args.quick, codegen=not args.no_codegen,
-        show_progress=not args.no_progress,
-    )  # fmt: skip
-    return 0
+    return run(args)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -65,16 +61,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.set_defaults(func=_train, forward=True)
 
-    from nmpc_gym.experiments import CRAZYFLIE_EXPERIMENTS
+    from nmpc_gym.experiments import crazyflie  # import-light: the experiments load on run
 
-    p = sub.add_parser(
-        "crazyflie", help="thesis ch. 5 experiments (writes PNG + JSON + CSV to --out)"
-    )
-    p.add_argument("name", choices=[*CRAZYFLIE_EXPERIMENTS, "all"])
-    p.add_argument("--out", default="results/crazyflie", help="output folder")
-    p.add_argument("--quick", action="store_true", help="seconds-long version (tests)")
-    p.add_argument("--no-codegen", action="store_true", help="CasADi VM, no C compiler")
-    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p = sub.add_parser("crazyflie", help=crazyflie.HELP)
+    crazyflie.add_arguments(p)
     p.set_defaults(func=_crazyflie)
 
     from nmpc_gym.benchmarks import BENCHMARKS

@@ -52,8 +52,8 @@ class StatePredictor:
         substeps: ERK4 sub-steps per full period (the env's ``substeps`` makes a
             whole-period prediction with the true model match the simulator to
             round-off); a fraction of a period uses proportionally fewer (>= 1).
-        u_init: the input assumed before the first :meth:`push` (default: the hover
-            input if the model has ``hover()``, else zeros clipped to the bounds).
+        u_init: the input assumed before the first :meth:`push` (default: the input of
+            the model's :meth:`~nmpc_gym.models.Model.equilibrium`, e.g. the hover input).
         max_rtt: longest RTT the input buffer must cover [s] (default ``max(4 rtt,
             10 dt)``); a longer RTT raises ``ValueError``.
         clip: saturate buffered inputs at the model's bounds (the plant does).
@@ -91,7 +91,7 @@ class StatePredictor:
         self.rtt = self._check_rtt(rtt)
         self.max_rtt = float(max(4 * self.rtt, 10 * self.dt) if max_rtt is None else max_rtt)
         if u_init is None:
-            u_init = model.hover()[1] if hasattr(model, "hover") else np.zeros(model.nu)
+            u_init = model.equilibrium()[1]
         self.clip = bool(clip)
         self._lo, self._hi = model.u_min.astype(float), model.u_max.astype(float)
         self.u_init = self._clip(model.check_input(u_init, "StatePredictor u_init"))
@@ -218,8 +218,8 @@ class DelayCompensated:
     is, else the predictor's nominal one.
 
     Args:
-        controller: callable ``(x, t) -> u`` (e.g. :class:`~nmpc_gym.control.PositionNMPC`
-            or :class:`~nmpc_gym.control.PositionLQR`); a ``reset()`` method, if any, is
+        controller: callable ``(x, t) -> u`` (e.g. :class:`~nmpc_gym.presets.crazyflie.PositionNMPC`
+            or :class:`~nmpc_gym.presets.crazyflie.PositionLQR`); a ``reset()`` method, if any, is
             called by :meth:`reset`.
         predictor: the state predictor.
         estimator: optional online RTT estimator.

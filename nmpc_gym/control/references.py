@@ -3,18 +3,19 @@
 A :class:`Trajectory` is samples on a time base: positions ``p (T, 3)`` and, when
 it was optimised on the model, the full states ``x (T, nx)`` and inputs
 ``u (T, nu)``. Controllers read it with :meth:`Trajectory.position` /
-:meth:`Trajectory.window` (linear interpolation, the last sample held); the
-Crazyflie env takes ``traj.p`` with ``reference_dt=traj.dt`` or the callable
-``traj.position``. It saves to ``.npz`` (lossless) or ``.csv``.
+:meth:`Trajectory.state` (linear interpolation, the last sample held); a
+trajectory is itself a callable ``t -> (3,)``, so the quadrotor envs and the position
+controllers take it as a reference. It saves to ``.npz`` (lossless) or ``.csv``.
 
-Builders:
+Builders (each samples on the period ``dt`` its caller gives, e.g. ``env.unwrapped.dt``):
 
 * :func:`step_reference` - piecewise-constant position steps (Fig. 5.5, 5.6);
-* :func:`helix` - the helix of sec. 5.5.5 (r = 0.3 m, h0 = 0.38 m, +2 mm per 15 ms,
-  15 s);
-* :func:`smooth_step` - the dynamically feasible smooth step (0, 0, 0.4) ->
-  (1, -1, 1), NLP (5.1) with T = 6 s and N = 400 solved to convergence with IPOPT
-  (:func:`optimize_trajectory`, the general form (6.7) reused by ch. 6).
+* :func:`helix` - the helix of sec. 5.5.5 (:class:`nmpc_gym.references.Helix`: r = 0.3 m,
+  h0 = 0.38 m, +2 mm per 15 ms), sampled;
+* :func:`optimize_trajectory` - the optimum of an OCP's multiple-shooting NLP ((5.1),
+  the general form (6.7) reused by ch. 6) solved to convergence with IPOPT, as a
+  trajectory; the Crazyflie's smooth step of sec. 5.5.5 built on it is a robot preset,
+  :func:`nmpc_gym.presets.crazyflie.smooth_step`.
 """
 
 from __future__ import annotations
@@ -27,17 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from nmpc_gym.models.quadrotor import Crazyflie
 from nmpc_gym.nmpc.ocp import OCP
-from nmpc_gym.presets.crazyflie import crazyflie_weights
+from nmpc_gym.references import Helix
 
 __all__ = [
     "Trajectory",
     "TrajoptResult",
     "helix",
     "optimize_trajectory",
-    "smooth_step",
-    "smooth_step_weights",
     "step_reference",
 ]
 
@@ -54,6 +52,8 @@ class Trajectory:
             optimised trajectory (an NLP has ``N`` inputs for ``N + 1`` states).
         name: label used in plots and file names.
         meta: free-form metadata (solver status, parameters), saved with the data.
+        q_index: index of ``q_w`` of a unit quaternion ``(q_w, q_x, q_y, q_z)`` in ``x``,
+            renormalised after interpolation by :meth:`state` (``None``: no quaternion).
     """
 
     t: np.ndarray
@@ -62,6 +62,7 @@ class Trajectory:
     u: np.ndarray | None = None
     name: str = "reference"
     meta: dict[str, Any] = field(default_factory=dict)
+    q_index: int | None = None
 
     def __post_init__(self) -> None:
         self.t = np.asarray(self.t, dtype=float).reshape(-1)
@@ -80,6 +81,13 @@ class Trajectory:
                         f"Trajectory.{name}: expected finite shape ({n}, n), got {v.shape}"
                     )
                 setattr(self, name, v)
+        if self.q_index is not None:
+            self.q_index = int(self.q_index)
+            if self.x is None or not 0 <= self.q_index <= self.x.shape[1] - 4:
+                raise ValueError(
+                    f"Trajectory.q_index: expected a quaternion inside the states, got "
+                    f"{self.q_index} for states {None if self.x is None else self.x.shape}"
+                )
 
     # ------------------------------------------------------------------ access
     @property
@@ -102,13 +110,14 @@ class Trajectory:
         return self._interp(self.p, t)
 
     def state(self, t: float | np.ndarray) -> np.ndarray | None:
-        """Interpolated full state (quaternion renormalised), or ``None`` if position-only."""
+        """Interpolated full state (the ``q_index`` quaternion renormalised), or ``None``
+        if position-only."""
         if self.x is None:
             return None
         x = self._interp(self.x, t)
-        if x.shape[-1] == 13:  # Crazyflie: keep the quaternion unit
-            q = x[..., 3:7]
-            x[..., 3:7] = q / np.linalg.norm(q, axis=-1, keepdims=True)
+        if self.q_index is not None:
+            sl = slice(self.q_index, self.q_index + 4)
+            x[..., sl] = x[..., sl] / np.linalg.norm(x[..., sl], axis=-1, keepdims=True)
         return x
 
     def input(self, t: float | np.ndarray) -> np.ndarray | None:
@@ -125,12 +134,19 @@ class Trajectory:
         n = int(np.floor(duration / dt + 1e-9)) + 1
         t = self.t[0] + dt * np.arange(n)
         return Trajectory(
-            t, self.position(t), self.state(t), self.input(t), self.name, dict(self.meta)
+            t,
+            self.position(t),
+            self.state(t),
+            self.input(t),
+            self.name,
+            dict(self.meta),
+            self.q_index,
         )
 
     # ------------------------------------------------------------------ io
     def save(self, path: str | Path) -> Path:
-        """Write ``.npz`` (all fields) or ``.csv`` (columns ``t, x, y, z`` [+ states, inputs])."""
+        """Write ``.npz`` (all fields) or ``.csv`` (columns ``t, x, y, z`` [+ states, inputs];
+        without ``meta`` and ``q_index``)."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix == ".npz":
@@ -139,6 +155,8 @@ class Trajectory:
                 arrays["x"] = self.x
             if self.u is not None:
                 arrays["u"] = self.u
+            if self.q_index is not None:
+                arrays["q_index"] = np.array(self.q_index)
             arrays["meta"] = np.array(repr(self.meta))
             np.savez(path, **arrays)
         elif path.suffix == ".csv":
@@ -170,6 +188,7 @@ class Trajectory:
                     d["x"] if "x" in d else None,
                     d["u"] if "u" in d else None,
                     str(d["name"]) if "name" in d else path.stem,
+                    q_index=int(d["q_index"]) if "q_index" in d else None,
                 )
         if path.suffix == ".csv":
             with path.open(encoding="utf-8") as fh:
@@ -191,7 +210,8 @@ class Trajectory:
 def step_reference(
     points: Sequence[Sequence[float]],
     hold: float | Sequence[float] = 3.0,
-    dt: float = 0.015,
+    *,
+    dt: float,
     name: str = "steps",
 ) -> Trajectory:
     """Piecewise-constant position steps: ``points[i]`` held for ``hold[i]`` seconds.
@@ -199,9 +219,11 @@ def step_reference(
     Args:
         points: positions ``(k, 3)`` [m], in order (the first is the start).
         hold: seconds each point is held (one value for all).
-        dt: sample spacing [s].
+        dt: sample spacing [s] (the control period of the loop that flies it).
         name: label.
     """
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"step_reference: dt must be positive, got {dt}")
     pts = np.asarray(points, dtype=float)
     if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
         raise ValueError(f"step_reference: points must be finite (k, 3), got shape {pts.shape}")
@@ -215,44 +237,26 @@ def step_reference(
 
 
 def helix(
-    radius: float = 0.3,
-    z0: float = 0.38,
-    dz: float = 0.002,
-    dt: float = 0.015,
     duration: float = 15.0,
-    turns: float | None = None,
-    center: Sequence[float] = (0.0, 0.0),
-    start_angle: float = -np.pi / 2,
+    *,
+    dt: float,
+    curve: Helix | None = None,
     name: str = "helix",
 ) -> Trajectory:
-    """The helix of sec. 5.5.5: ``r = 0.3 m``, ``h0 = 0.38 m``, ``+dz`` per ``dt``, 15 s.
-
-    The thesis does not give the angular rate; ``turns`` (default: one turn per 5 s,
-    i.e. 3 turns in 15 s, 0.38 m/s tangential speed) sets it. The helix starts at
-    ``center + r (cos a, sin a)`` with ``a = start_angle``; by default ``(0, -0.3)``,
-    so a vehicle hovering at ``(0, 0, 0.4)`` needs a 0.3 m entry: the
-    infeasible-at-the-start reference of the thesis' second experiment.
+    """The helix of sec. 5.5.5 (:class:`~nmpc_gym.references.Helix`) sampled every ``dt``.
 
     Args:
-        radius: [m]. z0: initial height [m]. dz: climb per sample [m].
-        dt: sample spacing [s]. duration: [s]. turns: number of turns.
-        center: horizontal centre [m]. start_angle: [rad]. name: label.
+        duration: [s] (the thesis: 15 s).
+        dt: sample spacing [s] (the control period of the loop that flies it).
+        curve: the helix (default: the thesis' :class:`~nmpc_gym.references.Helix`).
+        name: label.
     """
-    if radius < 0 or dt <= 0 or duration <= 0:
-        raise ValueError("helix: need radius >= 0, dt > 0, duration > 0")
-    turns = duration / 5.0 if turns is None else float(turns)
-    n = round(duration / dt) + 1
-    t = dt * np.arange(n)
-    a = start_angle + 2 * np.pi * turns * t / duration
-    p = np.stack(
-        [center[0] + radius * np.cos(a), center[1] + radius * np.sin(a), z0 + dz * np.arange(n)],
-        axis=1,
-    )
+    if not np.isfinite(dt) or dt <= 0 or not np.isfinite(duration) or duration <= 0:
+        raise ValueError(f"helix: need dt > 0 and duration > 0, got {dt}, {duration}")
+    curve = Helix() if curve is None else curve
+    t = dt * np.arange(round(duration / dt) + 1)
     return Trajectory(
-        t,
-        p,
-        name=name,
-        meta={"radius": radius, "z0": z0, "dz": dz, "dt": dt, "duration": duration, "turns": turns},
+        t, curve(t), name=name, meta={**curve.as_dict(), "dt": dt, "duration": duration}
     )
 
 
@@ -280,6 +284,7 @@ def optimize_trajectory(
     max_iter: int = 1000,
     ipopt_options: dict[str, Any] | None = None,
     name: str = "trajopt",
+    q_index: int | None = None,
 ) -> TrajoptResult:
     """Solve the multiple-shooting NLP (5.1)/(6.7) of ``ocp`` to convergence with IPOPT.
 
@@ -295,6 +300,7 @@ def optimize_trajectory(
         tol, max_iter: IPOPT tolerance and iteration limit.
         ipopt_options: further IPOPT options (without the ``ipopt.`` prefix).
         name: label of the returned :class:`Trajectory`.
+        q_index: index of a unit quaternion in the state (:attr:`Trajectory.q_index`).
     """
     from nmpc_gym.nmpc.trajopt import solve_ocp_ipopt
 
@@ -317,71 +323,18 @@ def optimize_trajectory(
             "status": res.status,
             "cost": res.cost,
             "iterations": res.iterations,
-            "solve_time_s": res.time,
+            "solve_time_s": res.time_solve,
         },
+        q_index=q_index,
     )
     return TrajoptResult(
-        traj, x, u, res.cost, res.status, res.success, res.iterations, res.build_time, res.time
+        traj,
+        x,
+        u,
+        res.cost,
+        res.status,
+        res.success,
+        res.iterations,
+        res.time_build,
+        res.time_solve,
     )
-
-
-def smooth_step_weights(position_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """``(W, W_N)`` of the smooth-step NLP: sec. 5.4.3 with the stage position weight replaced.
-
-    With the NMPC weights of 5.4.3 on every stage (position 120/100/100) the optimum
-    of a 6 s problem is the same fast, slightly overshooting manoeuvre the NMPC
-    itself flies (it arrives within 0.8 s and idles for 5 s); the thesis' smooth step
-    is a reference spread over the horizon. Setting the *stage* position weight to
-    ``position_weight`` (default 0) and keeping ``W_N = 50 W`` on the terminal state
-    makes the optimum a minimum-effort transfer (velocities, rates and
-    ``u - u_hover`` penalised as in 5.4.3) that arrives at rest at ``T``.
-    """
-    W, W_N = crazyflie_weights()
-    W = W.copy()
-    W[0, 0] = W[1, 1] = W[2, 2] = float(position_weight)
-    return W, W_N
-
-
-def smooth_step(
-    start: Sequence[float] = (0.0, 0.0, 0.4),
-    target: Sequence[float] = (1.0, -1.0, 1.0),
-    T: float = 6.0,
-    N: int = 400,
-    hold: float = 0.0,
-    weights: tuple[Any, Any] | None = None,
-    model: Crazyflie | None = None,
-    tol: float = 1e-8,
-) -> TrajoptResult:
-    """The dynamically feasible smooth step of sec. 5.5.5 (IPOPT, T = 6 s, N = 400).
-
-    NLP (5.1) from hover at ``start`` with the hover at ``target`` as reference
-    (quaternion ``(1, 0, 0, 0)``, hover input), bounds 0..22 krpm, ERK4 with
-    ``T / N`` = 15 ms intervals, weights :func:`smooth_step_weights` unless
-    ``weights=(W, W_N)`` is given. ``hold`` seconds of hover at ``target`` are
-    appended to the returned trajectory (the thesis holds the last point).
-    """
-    from nmpc_gym.presets.crazyflie import crazyflie_ocp
-
-    model = Crazyflie() if model is None else model
-    W, W_N = smooth_step_weights() if weights is None else weights
-    ocp = crazyflie_ocp(
-        N=N, dt=T / N, model=model, position=tuple(target), W=W, W_e=W_N, name="smooth_step"
-    )
-    x0, _ = model.hover(tuple(start))
-    # initial guess: straight-line interpolation of the position at hover
-    s = np.linspace(0.0, 1.0, N + 1)[:, None]
-    X0 = np.tile(x0, (N + 1, 1))
-    X0[:, 0:3] = (1 - s) * np.asarray(start, float) + s * np.asarray(target, float)
-    res = optimize_trajectory(ocp, x0, X0=X0, tol=tol, name="smooth-step")
-    tr = res.trajectory
-    if hold > 0:
-        dt = T / N
-        n = round(hold / dt)
-        xe, ue = model.hover(tuple(target))
-        t = np.concatenate([tr.t, tr.t[-1] + dt * np.arange(1, n + 1)])
-        assert tr.x is not None and tr.u is not None
-        x = np.vstack([tr.x, np.tile(xe, (n, 1))])
-        u = np.vstack([tr.u[:-1], np.tile(ue, (n + 1, 1))])
-        res.trajectory = Trajectory(t, x[:, :3], x, u, tr.name, tr.meta)
-    res.trajectory.meta.update({"start": list(start), "target": list(target), "T": T, "N": N})
-    return res
