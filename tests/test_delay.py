@@ -7,9 +7,12 @@ import numpy as np
 import pytest
 
 import nmpc_gym  # noqa: F401
+from nmpc_gym.envs.quadrotor import CrazyflieEnv
+from nmpc_gym.models import Crazyflie
 from nmpc_gym.wrappers import CommunicationDelay
 
-DT = 0.015
+DT = CrazyflieEnv.DEFAULT_DT  # the env's control period (the thesis' 15 ms)
+U_HOVER = Crazyflie().hover_speed
 
 
 def _env(**kw):
@@ -21,7 +24,7 @@ def _fly(env, n=12, seed=1):
     obs, info = env.reset(seed=seed)
     X, M, O, A, S = [info["true_state"]], [info["state"]], [], [], []
     for _ in range(n):
-        a = 15.78 + rng.uniform(-1, 1, 4)
+        a = U_HOVER + rng.uniform(-1, 1, 4)
         obs, _, term, _, info = env.step(a)
         assert not term
         X.append(info["true_state"])
@@ -55,7 +58,7 @@ def test_observation_is_the_delayed_observation():
     o_del, _ = d.reset(seed=4)
     hist = [o_ref]
     for _ in range(8):
-        a = 15.78 + rng.uniform(-0.5, 0.5, 4)
+        a = U_HOVER + rng.uniform(-0.5, 0.5, 4)
         o_ref = ref.step(a)[0]
         o_del = d.step(a)[0]
         hist.append(o_ref)
@@ -77,14 +80,13 @@ def test_fractional_measurement_delay_uses_the_model():
 
 
 def test_from_rtt_split_and_validation():
-    env = CommunicationDelay.from_rtt(_env(), 0.06)
-    assert env.actuation_delay == pytest.approx(0.03) and env.measurement_delay == pytest.approx(
-        0.03
-    )
+    env = CommunicationDelay.from_rtt(_env(), 4 * DT)
+    assert env.actuation_delay == pytest.approx(2 * DT)
+    assert env.measurement_delay == pytest.approx(2 * DT)
     env = CommunicationDelay.from_rtt(_env(), 2.5, unit="periods")
     assert env.rtt == pytest.approx(2.5 * DT) and env.actuation_steps == 1
-    env = CommunicationDelay.from_rtt(_env(), 0.06, actuation_steps=0)
-    assert env.measurement_delay == pytest.approx(0.06)
+    env = CommunicationDelay.from_rtt(_env(), 4 * DT, actuation_steps=0)
+    assert env.measurement_delay == pytest.approx(4 * DT)
     with pytest.raises(ValueError, match="whole number"):
         CommunicationDelay(_env(), 0.0, 0.5 * DT)
     with pytest.raises(ValueError, match="measurement_delay"):
