@@ -422,7 +422,8 @@ def test_quadrotor_observation_layout_and_reference():
 
 def test_time_varying_references():
     ref = helix_reference()
-    env = gym.make("nmpc_gym/Crazyflie-v0", reference=ref, start=(0.3, 0.0, 0.38), init_noise=0.0)
+    start = tuple(ref(0.0))  # hover where the helix starts: zero error at reset
+    env = gym.make("nmpc_gym/Crazyflie-v0", reference=ref, start=start, init_noise=0.0)
     base = env.unwrapped
     obs, _ = env.reset(seed=0)
     np.testing.assert_allclose(obs[0:3], 0.0, atol=1e-7)
