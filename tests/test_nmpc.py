@@ -2,14 +2,15 @@
 
 from __future__ import annotations
 
+import casadi as ca
 import numpy as np
 import pytest
 
 from nmpc_gym.models import Crazyflie, Pendubot
 from nmpc_gym.nmpc import OCP, RTISolver, RTIStatus, solve_ocp_ipopt
+from nmpc_gym.nmpc.condensing import NumpyCondenser, condense_sx
 from nmpc_gym.presets.crazyflie import crazyflie_ocp
 from nmpc_gym.presets.pendubot import pendubot_ocp
-from nmpc_gym.nmpc.condensing import NumpyCondenser, condense_sx
 
 BACKENDS = ["daqp_condensed", "osqp_condensed", "osqp_sparse"]
 X0_PENDUBOT = np.array([0.1, 0.0, 20.0, -9.0])  # joint speeds beyond (7.8, 5): slacks active
@@ -542,3 +543,32 @@ def test_ipopt_soft_terminal_and_path_constraints_are_consistent():
         np.testing.assert_allclose(sl, max(lo - v, 0.0), atol=1e-6)
         np.testing.assert_allclose(su, max(v - hi, 0.0), atol=1e-6)
     assert ref.sl.max() + ref.su.max() > 1e-3  # some soft row is active
+
+
+def test_set_params_changes_the_solution_of_a_parametric_ocp():
+    """Stage parameters enter the dynamics: a double integrator pushed by a parameter force."""
+    x, u, p = ca.SX.sym("x", 2), ca.SX.sym("u"), ca.SX.sym("p")
+    f = ca.Function("f", [x, u, p], [ca.vertcat(x[1], u + p)])
+    ocp = OCP(f, N=10, dt=0.05, n_p=1, W=[1.0, 1.0, 1e-2], W_e=[10.0, 10.0])
+    s = RTISolver(ocp, codegen=False)
+    x0 = np.array([0.0, 0.0])
+    free = s.solve(x0, tol=1e-10).u.copy()
+    np.testing.assert_allclose(free, 0.0, atol=1e-10)  # at rest and no force: nothing to do
+    s.set_params([0.5])  # a constant disturbance on every stage
+    pushed = s.solve(x0, tol=1e-10)
+    assert pushed.status == "success"
+    assert np.all(pushed.u[:3] < -0.1)  # the inputs lean against the force
+    s.set_params(np.full((11, 1), -0.5))
+    assert np.all(s.solve(x0, tol=1e-10).u[:3] > 0.1)
+    with pytest.raises(ValueError, match="p"):
+        s.set_params(np.zeros((3, 2)))
+
+
+def test_filter_ocp_non_uniform_grid_sets_the_horizon():
+    from nmpc_gym.models import Pendubot
+    from nmpc_gym.safety import filter_ocp
+
+    grid = [0.002] * 5 + [0.01] * 5 + [0.02] * 3
+    ocp = filter_ocp(Pendubot(), 0.002, dt=np.array(grid))
+    assert ocp.N == 13 and ocp.steps == 10  # each interval keeps the plant's 2 ms step
+    np.testing.assert_allclose(ocp.dt, grid)

@@ -229,7 +229,8 @@ def test_sb3_trains_through_the_filter():
     model.learn(total_timesteps=200)
     # the agent was trained on transitions that went through the filter
     assert model.num_timesteps == 200
-    assert any(not torch.equal(a, b) for a, b in zip(before, model.actor.parameters()))
+    after = list(model.actor.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
     rewards = model.replay_buffer.rewards[: model.replay_buffer.pos]
     assert rewards.size == 200 and np.all(np.isfinite(rewards))
     filt = venv.envs[0].env
@@ -408,13 +409,13 @@ def test_core_runs_outside_gymnasium_and_matches_the_wrapper():
 
 
 def test_robot_without_preset_gets_its_own_limits_from_the_generic_preset():
+    from dataclasses import dataclass
+
     import casadi as ca
 
     from nmpc_gym.models import Model, StateLimits
     from nmpc_gym.presets import Preset, preset_for
     from nmpc_gym.safety import SafetyFilter, filter_ocp
-
-    from dataclasses import dataclass
 
     @dataclass(frozen=True)
     class P:
@@ -430,7 +431,9 @@ def test_robot_without_preset_gets_its_own_limits_from_the_generic_preset():
 
         u_min = property(lambda self: np.array([-self.params.u_max]))
         u_max = property(lambda self: np.array([self.params.u_max]))
-        state_limits = property(lambda self: StateLimits((1,), (-self.params.v_max,), (self.params.v_max,)))
+        state_limits = property(
+            lambda self: StateLimits((1,), (-self.params.v_max,), (self.params.v_max,))
+        )
 
         def equilibrium(self):
             return np.zeros(2), np.zeros(1)

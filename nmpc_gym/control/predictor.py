@@ -124,11 +124,6 @@ class StatePredictor:
         """Record the input sent in this control period."""
         self._buf.append(self._clip(self.model.check_input(u, "StatePredictor input")))
 
-    @property
-    def inputs(self) -> np.ndarray:
-        """The buffered inputs, oldest first ``(len, nu)``."""
-        return np.array(self._buf)
-
     def predict(self, x: Any, rtt: float | None = None) -> np.ndarray:
         """The state ``rtt`` seconds after the measurement ``x`` (default ``self.rtt``)."""
         x = self.model.check_state(x, "StatePredictor measurement")

@@ -128,21 +128,6 @@ class Trajectory:
         """Same as :meth:`position` (so a trajectory is a ``t -> (3,)`` reference)."""
         return self.position(t)
 
-    def resample(self, dt: float, duration: float | None = None) -> Trajectory:
-        """The trajectory on a uniform grid of spacing ``dt`` from ``t[0]`` (ends held)."""
-        duration = self.duration if duration is None else float(duration)
-        n = int(np.floor(duration / dt + 1e-9)) + 1
-        t = self.t[0] + dt * np.arange(n)
-        return Trajectory(
-            t,
-            self.position(t),
-            self.state(t),
-            self.input(t),
-            self.name,
-            dict(self.meta),
-            self.q_index,
-        )
-
     # ------------------------------------------------------------------ io
     def save(self, path: str | Path) -> Path:
         """Write ``.npz`` (all fields) or ``.csv`` (columns ``t, x, y, z`` [+ states, inputs];

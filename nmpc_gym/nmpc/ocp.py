@@ -82,7 +82,8 @@ class OCP:
         if unknown:
             raise ValueError(f"OCP: unknown option(s) {unknown}; known options: {list(_OPTIONS)}")
         self.model = model
-        self.name = str(options.get("name", getattr(model, "name", "ocp")))
+        default_name = model.name() if isinstance(model, ca.Function) else model.name
+        self.name = str(options.get("name", default_name))
         if not self.name.isidentifier():
             raise ValueError(f"OCP.name: expected a C identifier, got {self.name!r}")
         self._build_symbols(model, options.get("n_p"))

@@ -112,7 +112,7 @@ class RTIResult:
 
 
 def choose_qp_solver(ocp: OCP) -> str:
-    """The ``"auto"`` rule (measurements in ``benchmarks/rti.py`` on a 2-core EPYC).
+    """The ``"auto"`` rule (measurements of ``nmpc-gym bench rti`` on a 2-core EPYC).
 
     Condensing + DAQP was the fastest robust backend on every problem measured
     (Pendubot OCP 4.1 and Crazyflie OCP 5.1 for N = 10..50): its cost grows as

@@ -1,6 +1,6 @@
 """The same multiple-shooting NLP (2.17) solved to convergence with CasADi + IPOPT.
 
-Reference solution for the tests, baseline of ``benchmarks/rti.py`` and a tool for
+Reference solution for the tests, baseline of ``nmpc-gym bench rti`` and a tool for
 offline references (e.g. the smooth step of thesis sec. 5.5, N = 400). It uses the
 same ERK4 map (:meth:`OCP.discrete_dynamics`), the same cost and the same soft
 constraints, with the slacks as explicit variables (2.58).

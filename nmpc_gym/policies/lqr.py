@@ -142,7 +142,6 @@ class LQR:
                 f"LQR: (x_eq, u_eq) is not an equilibrium of {model.name} at dt={self.dt}: "
                 f"the state moves by {drift:.3g} in one step"
             )
-        self.A_full, self.B_full = Ad, Bd
 
         # reduced coordinates
         self._map_fn: Callable[[np.ndarray], np.ndarray] | None = None
@@ -329,14 +328,6 @@ class HysteresisSwitch:
         return np.abs(
             wrap_angles(np.asarray(x, dtype=float).ravel() - self.x_eq, self.angle_indices)
         )
-
-    def in_entry(self, x: Sequence[float] | np.ndarray) -> bool:
-        """Whether ``x`` lies in the entry box."""
-        return bool(np.all(self.error(x) <= self.entry))
-
-    def in_exit(self, x: Sequence[float] | np.ndarray) -> bool:
-        """Whether ``x`` lies in the exit box."""
-        return bool(np.all(self.error(x) <= self.exit))
 
     def update(self, x: Sequence[float] | np.ndarray) -> bool:
         """Advance the switch with state ``x``; returns whether it is on."""

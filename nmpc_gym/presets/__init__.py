@@ -6,7 +6,7 @@ parameters; nothing else in the package tests which robot it has. The engine, th
 filter and the trainer ask :func:`preset_for` ``(model)``, which walks the model's class
 hierarchy and falls back to :class:`Preset` itself (generic defaults) for a robot
 without one. A new robot adds one model module and one preset module that calls
-:func:`register_preset`; see ``examples/cartpole.py``.
+:func:`register_preset`; see ``examples/cartpole/``.
 
 >>> from nmpc_gym.models import Pendubot
 >>> from nmpc_gym.presets import preset_for
@@ -91,9 +91,10 @@ class Preset:
         **options: Any,
     ) -> OCP:
         """The safety filter's OCP for ``model``: ``N`` intervals of ``dt`` with ``steps`` ERK4
-        sub-steps each; ``options`` go to :class:`~nmpc_gym.nmpc.OCP` and win over the preset."""
+        sub-steps each (an array ``dt`` is a non-uniform grid and sets ``N``); ``options`` go
+        to :class:`~nmpc_gym.nmpc.OCP` and win over the preset."""
         kw: dict[str, Any] = {
-            "N": self.N if N is None else N,
+            "N": (self.N if np.ndim(dt) == 0 else np.size(dt)) if N is None else N,
             "dt": dt,
             "steps": steps,
             "lbu": model.u_min,

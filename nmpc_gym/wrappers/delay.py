@@ -130,7 +130,6 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if initial_action is None:  # the input that holds the robot's operating point
             initial_action = model.equilibrium()[1]
         self.initial_action = np.asarray(initial_action, dtype=np.float64).reshape(model.nu)
-        self._seed = seed
         self._rng = np.random.default_rng(seed)
         n_hist = math.ceil((self.measurement_delay + self.jitter) / self.dt) + 3
         self._xs: deque[np.ndarray] = deque(maxlen=n_hist)  # x_k, k = n - len + 1 .. n

@@ -1,4 +1,6 @@
-"""The NMPC safety filter as a Gymnasium wrapper: a thin layer over :class:`nmpc_gym.safety.SafetyFilter`.
+"""The NMPC safety filter as a Gymnasium wrapper, a thin layer over the core.
+
+The core is :class:`nmpc_gym.safety.SafetyFilter`.
 
 The model, the limits and the control period come from ``env.unwrapped``; the OCP's
 weights and horizon from the robot's preset (:mod:`nmpc_gym.presets`).
@@ -208,7 +210,11 @@ def make_filtered_env(
     from nmpc_gym.presets import preset_for
 
     spec = gym.spec(env_id)
-    creator = load_env_creator(spec.entry_point) if isinstance(spec.entry_point, str) else spec.entry_point
+    creator = (
+        load_env_creator(spec.entry_point)
+        if isinstance(spec.entry_point, str)
+        else spec.entry_point
+    )
     env = creator(**{**spec.kwargs, **env_kwargs})
     settings: dict[str, Any] = {}
     if preset is not None:
