@@ -7,18 +7,14 @@ True
 
 from __future__ import annotations
 
+from nmpc_gym.policies.adapters import CallablePolicy, as_policy, observation_for
 from nmpc_gym.policies.lqr import (
     LQR,
     HysteresisSwitch,
     SwitchingController,
     wrap_angles,
 )
-from nmpc_gym.policies.mlp import (
-    CallablePolicy,
-    ReferencePolicy,
-    as_policy,
-    observation_for,
-)
+from nmpc_gym.policies.mlp import ReferencePolicy
 from nmpc_gym.policies.registry import available_policies, load_policy, policy_card, policy_path
 
 __all__ = [

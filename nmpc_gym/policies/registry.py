@@ -18,7 +18,8 @@ from typing import Any
 import gymnasium as gym
 
 from nmpc_gym.models.base import Model
-from nmpc_gym.policies.mlp import ReferencePolicy, observation_for
+from nmpc_gym.policies.adapters import observation_for
+from nmpc_gym.policies.mlp import ReferencePolicy
 
 __all__ = ["DATA_DIR", "available_policies", "load_policy", "policy_card", "policy_path"]
 
