@@ -196,6 +196,11 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------ public API
     @property
+    def node_times(self) -> np.ndarray:
+        """Times of the shooting nodes relative to now, ``(N+1,)`` [s] (for stage parameters)."""
+        return self._t_nodes.copy()
+
+    @property
     def reference(self) -> tuple[np.ndarray, np.ndarray]:
         """The last reference ``(X (N+1, nx), U (N, nu))`` the NMPC tracked (copies)."""
         return self._X.copy(), self._U.copy()
@@ -206,23 +211,30 @@ class SafetyFilter:
         self._initialised = False
         self.last_result = None
 
-    def __call__(self, x: Any, proposal: Any = None) -> tuple[np.ndarray, FilterReport]:
+    def __call__(
+        self, x: Any, proposal: Any = None, *, params: Any = None
+    ) -> tuple[np.ndarray, FilterReport]:
         """One filter step from state ``x``: ``(applied input, report)``.
 
         Args:
             x: the current state ``(nx,)`` (a non-finite estimate is tolerated: the solver
                 falls back and the report says so).
             proposal: the proposed input ``(nu,)``; ``None`` uses the reference policy.
+            params: stage parameters of the OCP for this step, ``(N+1, n_p)`` or ``(n_p,)``
+                for all stages (e.g. predicted obstacle positions); ``None`` keeps the last.
 
         Raises:
-            ValueError: for a proposal of the wrong shape or non-finite, or ``None``
-                without a policy (before any state changes).
+            ValueError: for a proposal or parameters of the wrong shape or non-finite, or
+                ``None`` without a policy (before any state changes).
         """
         t0 = time.perf_counter()
         a = None if proposal is None else self._check_proposal(proposal)
         if a is None and self.policy is None:
             raise ValueError("SafetyFilter: proposal is None but no reference policy was given")
+        P = None if params is None else self._check_params(params)
         x = self._check_state(x)
+        if P is not None:
+            self.solver.set_params(P)
         repaired = False
         if np.all(np.isfinite(x)):
             if a is None:
@@ -288,6 +300,22 @@ class SafetyFilter:
                 f"SafetyFilter: expected a state of shape ({self.model.nx},), got {arr.shape}"
             )
         return arr.reshape(self.model.nx)
+
+    def _check_params(self, params: Any) -> np.ndarray:
+        n_p, rows = self.ocp.n_p, self.ocp.N + 1
+        try:
+            P = np.asarray(params, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"SafetyFilter: params must be numeric, got {params!r}") from exc
+        if P.ndim <= 1 and P.size == n_p:
+            P = np.tile(P.reshape(1, n_p), (rows, 1))
+        if P.shape != (rows, n_p):
+            raise ValueError(
+                f"SafetyFilter: params must have shape ({rows}, {n_p}) or ({n_p},), got {P.shape}"
+            )
+        if not np.all(np.isfinite(P)):
+            raise ValueError("SafetyFilter: params must be finite")
+        return P
 
     def _check_proposal(self, proposal: Any) -> np.ndarray:
         nu = self.model.nu

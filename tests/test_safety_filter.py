@@ -493,3 +493,26 @@ def test_proposal_amplitude_beyond_the_actuator_changes_nothing():
         return np.array(out)
 
     np.testing.assert_array_equal(run(1e3), run(U_MAX))
+
+
+def test_stage_parameters_move_a_soft_constraint_every_step():
+    """A Pendubot whose shoulder speed must stay below a bound that changes every step
+    (a stage parameter of the OCP, the mechanism obstacle positions use)."""
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    lim = {"n_p": 1, "con_h_expr": lambda x, u, p: x[2] - p[0], "lh": [-1e3], "uh": [0.0],
+           "idxsh": [0], "Zl": [0.0, 0.0, 0.0], "Zu": [0.0, 0.0, 0.0],
+           "zl": [1e4, 1e4, 1e4], "zu": [1e4, 1e4, 1e4], "warm_start": "shift"}  # fmt: skip
+
+    def ceiling(env, t):
+        assert t.shape == (11,) and t[0] == 0.0
+        return np.full((11, 1), 1.0 if env.unwrapped.time < 0.4 else 3.0)
+
+    f = NMPCSafetyFilter(env, codegen=False, stage_params=ceiling, **lim)
+    f.reset(seed=0)
+    peak = {False: 0.0, True: 0.0}
+    for _ in range(400):
+        _, _, _, _, info = f.step([0.4])  # full torque: dq1 would grow far beyond 3 rad/s
+        peak[info["time"] > 0.4] = max(peak[info["time"] > 0.4], info["state"][2])
+    assert peak[False] <= 1.0 + 0.02 and 1.5 < peak[True] <= 3.0 + 0.02, peak
+    with pytest.raises(ValueError, match="params"):
+        f.core(env.unwrapped.state, [0.0], params=np.zeros((3, 2)))

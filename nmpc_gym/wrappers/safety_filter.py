@@ -60,6 +60,9 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         state_fn: ``env -> x`` giving the state the filter uses (default: the env's
             raw state ``env.unwrapped.state``, i.e. perfect state feedback); pass an
             estimator here when the plant is observed through noise.
+        stage_params: ``(env, node_times) -> (N+1, n_p)`` stage parameters of the OCP for
+            this step (``node_times`` relative to now, s), e.g. obstacle positions
+            predicted over the horizon; ``None``: the OCP's own ``p``.
         tol: tolerance below which ``|applied - proposed|`` counts as unchanged.
         **ocp_options: options of the preset's OCP (``N``, ``rho``, ``slack``, ``W``, ...).
 
@@ -95,6 +98,7 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         qp_options: dict[str, Any] | None = None,
         codegen: bool = True,
         state_fn: Callable[[gym.Env], np.ndarray] | None = None,
+        stage_params: Callable[[gym.Env, np.ndarray], Any] | None = None,
         tol: float = 1e-6,
         **ocp_options: Any,
     ) -> None:
@@ -133,6 +137,7 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             qp_solver=qp_solver, qp_options=qp_options, codegen=codegen, tol=tol,
         )  # fmt: skip
         self.state_fn = state_fn
+        self.stage_params = stage_params
 
     # ------------------------------------------------------------------ views of the core
     @property
@@ -172,7 +177,10 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action: Any = None):
         x = self.state_fn(self.env) if self.state_fn is not None else self.env.unwrapped.state
-        applied, report = self.core(x, action)
+        params = None
+        if self.stage_params is not None:
+            params = self.stage_params(self.env, self.core.node_times)
+        applied, report = self.core(x, action, params=params)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info = dict(info)
         info["safety_filter"] = report
