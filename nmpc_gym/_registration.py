@@ -21,6 +21,9 @@ ENV_IDS: dict[str, tuple[str, int, dict[str, Any]]] = {
     "nmpc_gym/Pendubot-v0": ("nmpc_gym.envs.pendubot:PendubotEnv", 500, {}),
     "nmpc_gym/Crazyflie-v0": ("nmpc_gym.envs.quadrotor:CrazyflieEnv", 1000, {}),
     "nmpc_gym/MikroKopter-v0": ("nmpc_gym.envs.quadrotor:MikroKopterEnv", 1000, {}),
+    # Thesis ch. 6: the Crazyflie among thrown balls / static spheres (6 s episodes).
+    "nmpc_gym/CrazyflieBalls-v0": ("nmpc_gym.envs.obstacles:CrazyflieBallsEnv", 400, {}),
+    "nmpc_gym/CrazyflieClutter-v0": ("nmpc_gym.envs.obstacles:CrazyflieClutterEnv", 400, {}),
     # The Pendubot behind the NMPC safety filter (actions are proposals), for training
     # policies through the filter; settings: the Pendubot preset's "filtered".
     "nmpc_gym/PendubotFiltered-v0": (

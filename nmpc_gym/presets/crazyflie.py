@@ -17,6 +17,7 @@ import numpy as np
 
 from nmpc_gym.control.references import Trajectory, TrajoptResult, optimize_trajectory
 from nmpc_gym.models.quadrotor import Crazyflie
+from nmpc_gym.nmpc.constraints import ObstacleConstraints
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
 from nmpc_gym.policies.lqr import LQR, quaternion_state_map
@@ -26,6 +27,7 @@ from nmpc_gym.references import position_reference
 __all__ = [
     "LQR_Q",
     "LQR_R",
+    "OBSTACLE_CLEARANCE",
     "Q_INDEX",
     "CrazyfliePreset",
     "PositionLQR",
@@ -33,6 +35,10 @@ __all__ = [
     "crazyflie_lqr",
     "crazyflie_ocp",
     "crazyflie_weights",
+    "obstacle_constraints",
+    "obstacle_ocp",
+    "obstacle_reference",
+    "obstacle_weights",
     "smooth_step",
     "smooth_step_weights",
 ]
@@ -449,5 +455,92 @@ def smooth_step(
         x = np.vstack([tr.x, np.tile(xe, (n, 1))])
         u = np.vstack([tr.u[:-1], np.tile(ue, (n + 1, 1))])
         res.trajectory = Trajectory(t, x[:, :3], x, u, tr.name, tr.meta, tr.q_index)
+    res.trajectory.meta.update({"start": list(start), "target": list(target), "T": T, "N": N})
+    return res
+
+
+# ---------------------------------------------------------------------------- obstacles (ch. 6)
+#: Clearance ``d_C`` of sec. 6.4.1 [m] (robot size, obstacle size and a safety margin).
+OBSTACLE_CLEARANCE = 0.2
+
+
+def obstacle_weights() -> tuple[np.ndarray, np.ndarray]:
+    """``(W, W_N)`` of eq. (6.6) on ``(p, q, v_b, omega, u)``.
+
+    ``W = blkdiag(30 I_2, 60, 0.1 I_4, 2, 3, 5, 3 I_3, 5e-2 I_4)``, ``W_N`` the same
+    without the input block.
+    """
+    wx = np.array([30.0, 30.0, 60.0, 0.1, 0.1, 0.1, 0.1, 2.0, 3.0, 5.0, 3.0, 3.0, 3.0])
+    return np.diag(np.concatenate([wx, np.full(4, 5e-2)])), np.diag(wx)
+
+
+def obstacle_constraints(
+    capacity: int = 2,
+    formulation: str = "lcl",
+    clearance: float = OBSTACLE_CLEARANCE,
+    **kwargs: Any,
+) -> ObstacleConstraints:
+    """The soft obstacle constraints (6.3e-f) on the Crazyflie's position ``x[0:3]``,
+    penalties (6.5) (``mu_l = 14.5e3``, ``mu_u = 14.2e3``), ``d_C = 0.2 m``, ``d_M = 1e5 m``."""
+    return ObstacleConstraints(
+        lambda x: x[0:3], capacity, clearance=clearance, formulation=formulation, **kwargs
+    )
+
+
+def obstacle_ocp(
+    capacity: int = 2,
+    formulation: str = "lcl",
+    N: int = 50,
+    dt: float | None = None,
+    model: Crazyflie | None = None,
+    clearance: float = OBSTACLE_CLEARANCE,
+    position: Any = (0.0, 0.0, 0.0),
+    **options: Any,
+) -> tuple[OCP, ObstacleConstraints]:
+    """OCP (6.3) of the Crazyflie among ``capacity`` obstacles: ``(ocp, constraints)``.
+
+    Weights (6.6), the model's input bounds (6.3d) (``[0, omega_max]`` krpm), ERK4
+    over ``dt`` (default: the env's period, the thesis' 15 ms) with ``N = 50``
+    intervals, and per obstacle slot the soft constraint (6.3e-f) in the chosen
+    ``formulation`` (``"lcl"``: (6.1), ``"squared"``: (6.2)) on stages ``0..N`` with
+    the L1 penalties (6.5). Obstacle centres are stage parameters: set them with
+    ``solver.set_params(constraints.stage_params(centres, N + 1))``; at build every
+    slot is parked. The cost reference is hover at ``position`` until set
+    (``set_reference``). Extra ``options`` go to :class:`~nmpc_gym.nmpc.OCP`.
+    """
+    model = Crazyflie() if model is None else model
+    cons = obstacle_constraints(capacity, formulation, clearance)
+    W, W_e = obstacle_weights()
+    opts = {"W": W, "W_e": W_e, **cons.ocp_options(), "name": f"crazyflie_obstacles_{formulation}"}
+    opts.update(options)
+    opts.setdefault("p", cons.stage_params(np.zeros((0, 3)), N + 1))
+    return crazyflie_ocp(N=N, dt=dt, model=model, position=position, **opts), cons
+
+
+def obstacle_reference(
+    target: Sequence[float] = (1.0, -1.0, 1.0),
+    start: Sequence[float] = (0.0, 0.0, 0.4),
+    T: float = 3.0,
+    N: int = 200,
+    model: Crazyflie | None = None,
+    tol: float = 1e-8,
+) -> TrajoptResult:
+    """The obstacle-unaware global reference of sec. 6.4.1: NLP (6.7) with IPOPT.
+
+    From hover at ``start`` (thesis: ``(0, 0, 0.4)``) to hover at ``target``
+    (``p_1^d = (1, -1, 1)`` or ``p_2^d = (0.5, -0.5, 1)``, ``q^d = (1, 0, 0, 0)``),
+    weights (6.6) on every stage, the model's input bounds, ERK4 over ``T / N``
+    (3 s / 200 = 15 ms), solved to convergence from a straight-line initial guess.
+    """
+    model = Crazyflie() if model is None else model
+    W, W_e = obstacle_weights()
+    ocp = crazyflie_ocp(
+        N=N, dt=T / N, model=model, position=tuple(target), W=W, W_e=W_e, name="obstacle_ref"
+    )
+    x0, _ = model.hover(tuple(start))
+    s = np.linspace(0.0, 1.0, N + 1)[:, None]
+    X0 = np.tile(x0, (N + 1, 1))
+    X0[:, 0:3] = (1 - s) * np.asarray(start, float) + s * np.asarray(target, float)
+    res = optimize_trajectory(ocp, x0, X0=X0, tol=tol, name="reference", q_index=Q_INDEX)
     res.trajectory.meta.update({"start": list(start), "target": list(target), "T": T, "N": N})
     return res
