@@ -66,6 +66,7 @@ def filter_ocp(
     *,
     dt: float | None = None,
     steps: int | None = None,
+    mode: str = "reference",
     **options: Any,
 ) -> OCP:
     """The default safety-filter OCP of ``model`` for a loop that runs every ``period`` s.
@@ -77,7 +78,8 @@ def filter_ocp(
     plant's integration step, ``steps = ceil(max(dt) / (period / substeps))`` (``dt`` may
     be an array of ``N`` interval lengths, a non-uniform grid). ``N``, weights
     and penalties come from the robot's preset (:func:`nmpc_gym.presets.preset_for`),
-    the limits from the model's parameters; ``options`` override any of them.
+    the limits from the model's parameters; ``mode`` (``"reference"`` or ``"action"``)
+    tells the preset how the filter uses the OCP; ``options`` override any of them.
     """
     from nmpc_gym.presets import preset_for
 
@@ -87,7 +89,7 @@ def filter_ocp(
         h = float(period) / int(substeps)
         default_steps = max(1, math.ceil(float(np.max(dt)) / h - 1e-9))
     return preset_for(model).ocp(
-        model, dt=dt, steps=default_steps if steps is None else steps, **options
+        model, dt=dt, steps=default_steps if steps is None else steps, mode=mode, **options
     )
 
 

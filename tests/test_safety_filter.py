@@ -73,7 +73,7 @@ def test_hold_reference_equals_manual_rollout():
     f.reset(seed=2)
     x0 = f.unwrapped.state
     f.step([0.3])
-    F = f.model.discretize(0.002, 1)
+    F = f.model.discretize(float(f.ocp.dt[0]), f.ocp.steps)
     x = x0
     X, U = f.core.reference
     np.testing.assert_allclose(U, 0.3, atol=0)
@@ -376,9 +376,15 @@ def test_filter_enforces_exactly_the_envs_limits():
 @pytest.mark.parametrize(("dt", "substeps"), [(0.02, 10), (0.002, 1), (0.01, 5)])
 def test_default_shooting_interval_is_the_envs_period(dt, substeps):
     env = gym.make("nmpc_gym/Pendubot-v0", dt=dt, substeps=substeps)
-    f = NMPCSafetyFilter(env, codegen=False)
+    # reference-policy mode (thesis ch. 4): one shooting interval per env period
+    f = NMPCSafetyFilter(env, policy=LinearStatePolicy(), codegen=False)
     np.testing.assert_allclose(f.ocp.dt, dt)
-    assert f.ocp.steps == substeps and f.ocp.N == 10
+    assert f.ocp.steps == substeps and f.ocp.N == 10 and f.warm_start == "reference"
+    # action filter: the smallest multiple of the period >= 10 ms, the plant's own step
+    a = NMPCSafetyFilter(env, codegen=False)
+    k = max(1, round(0.01 / dt))
+    np.testing.assert_allclose(a.ocp.dt, k * dt)
+    assert a.ocp.steps == k * substeps and a.warm_start == "shift"
     # the OCP's ERK4 map is the env's step map
     x = env.unwrapped.model.down_down + 0.1
     env.reset(options={"state": x})
@@ -396,7 +402,10 @@ def test_core_runs_outside_gymnasium_and_matches_the_wrapper():
     wrapped.reset(seed=3)
     x = wrapped.unwrapped.state
     model = env.unwrapped.model
-    core = SafetyFilter(model, filter_ocp(model, 0.002), codegen=False)
+    ocp = filter_ocp(model, 0.002, dt=0.01, slack="l1", rho=1e4)  # the action-mode defaults
+    np.testing.assert_array_equal(ocp.ubx, wrapped.ocp.ubx)
+    assert ocp.steps == wrapped.ocp.steps and np.array_equal(ocp.dt, wrapped.ocp.dt)
+    core = SafetyFilter(model, ocp, period=0.002, warm_start="shift", codegen=False)
     sim = model.simulator(0.002)
     for k in range(100):
         a = [0.5 * np.sin(0.05 * k)]

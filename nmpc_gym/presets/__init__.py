@@ -88,11 +88,19 @@ class Preset:
         N: int | None = None,
         rho: float | None = None,
         slack: str = "l2",
+        mode: str = "reference",
         **options: Any,
     ) -> OCP:
         """The safety filter's OCP for ``model``: ``N`` intervals of ``dt`` with ``steps`` ERK4
         sub-steps each (an array ``dt`` is a non-uniform grid and sets ``N``); ``options`` go
-        to :class:`~nmpc_gym.nmpc.OCP` and win over the preset."""
+        to :class:`~nmpc_gym.nmpc.OCP` and win over the preset.
+
+        ``mode`` is what the filter does with the OCP: ``"reference"`` (track a policy's
+        rollout, thesis ch. 4) or ``"action"`` (keep a proposed input, minimal
+        intervention); presets may weigh the two differently (this generic one does not).
+        """
+        if mode not in ("reference", "action"):
+            raise ValueError(f"mode: expected 'reference' or 'action', got {mode!r}")
         kw: dict[str, Any] = {
             "N": (self.N if np.ndim(dt) == 0 else np.size(dt)) if N is None else N,
             "dt": dt,
@@ -103,6 +111,19 @@ class Preset:
         }
         kw.update(options)
         return OCP(model, **kw)
+
+    def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
+        """Default :class:`~nmpc_gym.wrappers.NMPCSafetyFilter` options for ``mode`` and a
+        loop of ``period`` s (the user's options win). Generic: the action filter warm-starts
+        from the shifted previous solution (a safe plan), not from the proposal's rollout
+        (linearising at a held full-throttle rollout is far from the solution); the
+        reference-policy mode warm-starts at the rollout (thesis ch. 4)."""
+        return {"warm_start": "shift"} if mode == "action" else {}
+
+    def env_options(self, env: Any) -> dict[str, Any]:
+        """OCP options the filter takes from the (unwrapped) env it guards, e.g. the arena
+        of a quadrotor env as its geofence; none by default."""
+        return {}
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"

@@ -22,6 +22,7 @@ from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
 from nmpc_gym.policies.lqr import LQR, quaternion_state_map
 from nmpc_gym.presets import Preset, register_preset
+from nmpc_gym.presets._quadrotor import FlightLimits, flight_limit_options
 from nmpc_gym.references import position_reference
 
 __all__ = [
@@ -37,7 +38,9 @@ __all__ = [
     "crazyflie_weights",
     "obstacle_constraints",
     "obstacle_ocp",
+    "obstacle_ocp_options",
     "obstacle_reference",
+    "obstacle_stage_params",
     "obstacle_weights",
     "smooth_step",
     "smooth_step_weights",
@@ -55,22 +58,63 @@ def crazyflie_weights() -> tuple[np.ndarray, np.ndarray]:
     return W, np.diag(50 * wx)
 
 
-class CrazyfliePreset(Preset):
-    """OCP (5.1): hover reference, weights of sec. 5.4.3, the model's input bounds; the
-    safety filter's default horizon is N = 20."""
+#: Indices of the Crazyflie state: position, body velocity, body rates.
+POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (7, 8, 9), (10, 11, 12)
 
-    N = 20
+
+class CrazyfliePreset(Preset):
+    """The Crazyflie's filter OCP: the model's input bounds (hard) and the flight envelope
+    :class:`~nmpc_gym.presets._quadrotor.FlightLimits` (soft, exact L1: tilt, body rates,
+    speed, floor, the env's arena as geofence); N = 10 intervals of the env's period (at
+    N = 20 the condensed QP with two slack variables per soft row exceeds DAQP's
+    iteration limit and ~150 ms per step, measured; soft-constraint scaling is issue 9).
+
+    ``mode="reference"`` tracks a rollout with the weights of sec. 5.4.3 (OCP (5.1));
+    ``mode="action"`` (minimal intervention) weighs the proposed input only, the states
+    lightly (``1e-3``), so a random proposal is changed only as much as the envelope
+    needs. ``limits=False`` gives the thesis' OCP (5.1) with input bounds only.
+
+    Args:
+        limits: the default envelope (a :class:`FlightLimits`).
+    """
+
+    N = 10
+
+    def __init__(self, limits: FlightLimits | None = None) -> None:
+        self.limits = FlightLimits() if limits is None else limits
+
+    def env_options(self, env: Any) -> dict[str, Any]:
+        arena = getattr(env, "arena", None)
+        return {} if arena is None else {"arena": np.asarray(arena, dtype=float)}
 
     def ocp(  # type: ignore[override]
-        self, model: Crazyflie, *, position: Any = (0.0, 0.0, 0.0), **kw: Any
+        self,
+        model: Crazyflie,
+        *,
+        position: Any = (0.0, 0.0, 0.0),
+        mode: str = "reference",
+        limits: FlightLimits | bool | None = None,
+        arena: Any = None,
+        **kw: Any,
     ) -> OCP:
         x_eq, u_eq = model.hover(tuple(position))
-        W, W_e = crazyflie_weights()
+        if mode == "action":
+            W = np.diag(np.concatenate([np.full(model.nx, 1e-3), np.full(model.nu, 1e-2)]))
+            W_e = np.diag(np.full(model.nx, 1e-3))
+        else:
+            W, W_e = crazyflie_weights()
         kw.setdefault("W", W)
         kw.setdefault("W_e", W_e)
         kw.setdefault("yref", np.concatenate([x_eq, u_eq]))
         kw.setdefault("yref_e", x_eq)
-        return super().ocp(model, **kw)
+        if limits is not False:
+            env_limits = (self.limits if limits in (None, True) else limits).with_arena(arena)
+            opts = flight_limit_options(
+                model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
+            )
+            for k, v in opts.items():
+                kw.setdefault(k, v)
+        return super().ocp(model, mode=mode, **kw)
 
 
 def crazyflie_ocp(
@@ -93,6 +137,7 @@ def crazyflie_ocp(
         from nmpc_gym.envs.quadrotor import CrazyflieEnv
 
         dt = CrazyflieEnv.DEFAULT_DT
+    options.setdefault("limits", False)  # OCP (5.1): the input bounds only
     return CrazyfliePreset().ocp(model, N=N, dt=dt, position=position, **options)
 
 
@@ -487,6 +532,28 @@ def obstacle_constraints(
     )
 
 
+def obstacle_ocp_options(
+    capacity: int = 2,
+    formulation: str = "lcl",
+    clearance: float = OBSTACLE_CLEARANCE,
+    N: int = 50,
+    terminal: bool = True,
+) -> tuple[dict[str, Any], ObstacleConstraints]:
+    """The options of OCP (6.3) on top of :func:`crazyflie_ocp`: ``(options, constraints)``.
+
+    Weights (6.6) and, per obstacle slot, the soft constraint (6.3e-f) in the chosen
+    ``formulation`` on stages ``0..N`` (``terminal``: also on ``N``) with the L1
+    penalties (6.5); every slot parked in the default ``p``. For
+    :class:`PositionNMPC` (``PositionNMPC(ref, N=N, **options)``) or :func:`crazyflie_ocp`.
+    """
+    cons = obstacle_constraints(capacity, formulation, clearance)
+    W, W_e = obstacle_weights()
+    opts: dict[str, Any] = {"W": W, "W_e": W_e, **cons.ocp_options(terminal)}
+    opts["p"] = cons.stage_params(np.zeros((0, 3)), N + 1)
+    opts["name"] = f"crazyflie_obstacles_{formulation}"
+    return opts, cons
+
+
 def obstacle_ocp(
     capacity: int = 2,
     formulation: str = "lcl",
@@ -503,17 +570,15 @@ def obstacle_ocp(
     over ``dt`` (default: the env's period, the thesis' 15 ms) with ``N = 50``
     intervals, and per obstacle slot the soft constraint (6.3e-f) in the chosen
     ``formulation`` (``"lcl"``: (6.1), ``"squared"``: (6.2)) on stages ``0..N`` with
-    the L1 penalties (6.5). Obstacle centres are stage parameters: set them with
-    ``solver.set_params(constraints.stage_params(centres, N + 1))``; at build every
-    slot is parked. The cost reference is hover at ``position`` until set
-    (``set_reference``). Extra ``options`` go to :class:`~nmpc_gym.nmpc.OCP`.
+    the L1 penalties (6.5) (:func:`obstacle_ocp_options`). Obstacle centres are stage
+    parameters: set them with ``solver.set_params(constraints.stage_params(centres,
+    N + 1))``; at build every slot is parked. The cost reference is hover at
+    ``position`` until set (``set_reference``). Extra ``options`` go to
+    :class:`~nmpc_gym.nmpc.OCP`.
     """
     model = Crazyflie() if model is None else model
-    cons = obstacle_constraints(capacity, formulation, clearance)
-    W, W_e = obstacle_weights()
-    opts = {"W": W, "W_e": W_e, **cons.ocp_options(), "name": f"crazyflie_obstacles_{formulation}"}
+    opts, cons = obstacle_ocp_options(capacity, formulation, clearance, N)
     opts.update(options)
-    opts.setdefault("p", cons.stage_params(np.zeros((0, 3)), N + 1))
     return crazyflie_ocp(N=N, dt=dt, model=model, position=position, **opts), cons
 
 
@@ -544,3 +609,51 @@ def obstacle_reference(
     res = optimize_trajectory(ocp, x0, X0=X0, tol=tol, name="reference", q_index=Q_INDEX)
     res.trajectory.meta.update({"start": list(start), "target": list(target), "T": T, "N": N})
     return res
+
+
+def obstacle_stage_params(
+    constraints: ObstacleConstraints,
+    predictor: Any = None,
+    overflow: str = "raise",
+) -> Any:
+    """``(env, node_times) -> (N+1, n_p)``: the obstacles of an obstacle env predicted
+    over the horizon, as stage parameters of the OCP built with ``constraints``.
+
+    Reads ``env.unwrapped.obstacles`` (:class:`~nmpc_gym.obstacles.ObstacleSet`: only
+    the present ones are predicted) and predicts their centres at ``node_times`` with
+    ``predictor`` (default :class:`~nmpc_gym.obstacles.BallisticPredictor` with the
+    env model's gravity: exact for thrown balls, the identity for static spheres).
+    The ``stage_params`` of :class:`~nmpc_gym.wrappers.NMPCSafetyFilter`, and of any
+    loop that calls ``solver.set_params``.
+
+    Args:
+        constraints: the :class:`~nmpc_gym.nmpc.ObstacleConstraints` of the OCP.
+        predictor: ``(ObstacleSet, times) -> (T, M, 3)`` (a
+            :mod:`nmpc_gym.obstacles` predictor or any callable).
+        overflow: more present obstacles than slots: ``"raise"`` (``ValueError``, the
+            default) or ``"nearest"`` (keep the ``capacity`` nearest to the vehicle).
+    """
+    from nmpc_gym.obstacles import BallisticPredictor, CallablePredictor
+
+    if overflow not in ("raise", "nearest"):
+        raise ValueError(
+            f"obstacle_stage_params: overflow must be 'raise' or 'nearest', got {overflow!r}"
+        )
+    pred = predictor
+    if pred is not None and not isinstance(pred, BallisticPredictor):
+        pred = CallablePredictor(pred)
+
+    def stage_params(env: Any, node_times: Any) -> np.ndarray:
+        base = env.unwrapped
+        obs = base.obstacles
+        p = base.state[0:3]
+        if overflow == "nearest" and obs.n_active > constraints.capacity:
+            d = np.where(obs.active, np.linalg.norm(obs.centre - p, axis=1), np.inf)
+            keep = np.zeros(len(obs), bool)
+            keep[np.argsort(d)[: constraints.capacity]] = True
+            obs.active &= keep
+        fn = BallisticPredictor(base.model.params.g) if pred is None else pred
+        ts = np.asarray(node_times, dtype=float)
+        return constraints.stage_params(fn(obs, ts), ts.size)
+
+    return stage_params

@@ -55,7 +55,9 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ocp: a ready :class:`~nmpc_gym.nmpc.OCP` instead of the preset's.
         dt: shooting interval [s] (default: the env's period).
         steps: ERK4 sub-steps per interval (default: the env's integration step).
-        warm_start: ``"reference"`` (default) or ``"shift"``.
+        warm_start: ``"reference"`` (initialise each RTI at the rollout) or ``"shift"``
+            (the shifted previous solution); default: the robot preset's choice for the
+            mode (``filter_settings``: shift for the action filter, reference for a policy).
         qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
         state_fn: ``env -> x`` giving the state the filter uses (default: the env's
             raw state ``env.unwrapped.state``, i.e. perfect state feedback); pass an
@@ -93,7 +95,7 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ocp: OCP | None = None,
         dt: float | None = None,
         steps: int | None = None,
-        warm_start: str = "reference",
+        warm_start: str | None = None,
         qp_solver: str = "auto",
         qp_options: dict[str, Any] | None = None,
         codegen: bool = True,
@@ -124,14 +126,34 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             )
         if ocp is not None and (ocp_options or dt is not None or steps is not None):
             raise ValueError("NMPCSafetyFilter: give either ocp=... or OCP options, not both")
+        from nmpc_gym.presets import preset_for
+
+        preset = preset_for(model)
+        mode = "action" if policy is None else "reference"
+        settings = {} if ocp is not None else preset.filter_settings(mode, base.dt)
+        if warm_start is None:
+            warm_start = settings.pop("warm_start", "reference")
+        settings.pop("warm_start", None)
         if ocp is None:
+            if dt is None and steps is None:
+                dt = settings.pop("dt", None)
+            settings.pop("dt", None)
+            # the input bounds the plant accepts: the model's, within the env's declared
+            # (float32) action space, so an applied bound is never "saturated" by the env
+            space = env.action_space
+            bounds = {
+                "lbu": np.maximum(model.u_min, space.low.astype(np.float64)),
+                "ubu": np.minimum(model.u_max, space.high.astype(np.float64)),
+            }
+            opts = {**bounds, **preset.env_options(base), **settings, **ocp_options}
             ocp = filter_ocp(
-                model, base.dt, getattr(base, "substeps", 1), dt=dt, steps=steps, **ocp_options
-            )
+                model, base.dt, getattr(base, "substeps", 1), dt=dt, steps=steps, mode=mode,
+                **opts,
+            )  # fmt: skip
         if policy is not None:
             from nmpc_gym.policies import as_policy
 
-            policy = as_policy(policy, env, model=model)
+            policy = as_policy(policy, env, model=model, codegen=codegen)
         self.core = SafetyFilter(
             model, ocp, period=base.dt, policy=policy, warm_start=warm_start,
             qp_solver=qp_solver, qp_options=qp_options, codegen=codegen, tol=tol,

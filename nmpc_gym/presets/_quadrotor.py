@@ -1,0 +1,138 @@
+"""Flight limits shared by the quadrotor presets: tilt, body rates, speed, floor, geofence.
+
+Each quadrotor preset names where its state keeps position, body velocity and body rates
+and how tall its attitude is (``model.up_z``, the cosine of the tilt, from the model's
+own rotation); this module turns those into the soft constraints of the safety filter's
+OCP, on top of the model's own input bounds (hard) and state limits (soft):
+
+* tilt: ``up_z(x) >= cos(tilt_max)`` (nonlinear);
+* speed: ``|v_b|^2 <= speed_max^2`` (nonlinear; ``|v_b| = |v|``, rotations keep length);
+* body rates: ``|omega_i| <= rate_max_i`` (box);
+* floor and geofence: ``z >= floor``, ``lo <= p <= hi`` (box).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from nmpc_gym.models.quadrotor import Quadrotor
+
+__all__ = ["FlightLimits", "flight_limit_options"]
+
+
+@dataclass(frozen=True)
+class FlightLimits:
+    """The operational envelope a quadrotor filter keeps (soft constraints).
+
+    Attributes:
+        tilt_max: largest tilt of the body z-axis from the vertical [rad] (default 45 deg).
+        rate_max: largest body rates ``|omega|`` [rad/s] about x, y, z.
+        speed_max: largest speed [m/s].
+        floor: lowest altitude [m] (the envs' ground is ``z = 0``).
+        geofence: ``((xlo, xhi), (ylo, yhi), (zlo, zhi))`` [m] or ``None``; the safety
+            filter fills it from the env's ``arena`` (less :attr:`margin`) when ``None``.
+        margin: distance [m] kept from the env's arena walls and ceiling.
+        rho: exact (L1) penalty of a violation, per unit of the constraint.
+    """
+
+    tilt_max: float = np.pi / 4
+    rate_max: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    speed_max: float = 2.0
+    floor: float = 0.15
+    geofence: tuple[tuple[float, float], ...] | None = None
+    margin: float = 0.3
+    rho: float = 1e3
+
+    def __post_init__(self) -> None:
+        if not (0 < self.tilt_max < np.pi / 2):
+            raise ValueError(f"FlightLimits.tilt_max must be in (0, pi/2) rad, got {self.tilt_max}")
+        rates = np.asarray(self.rate_max, dtype=float)
+        if rates.shape != (3,) or not np.all(np.isfinite(rates)) or np.any(rates <= 0):
+            raise ValueError(f"FlightLimits.rate_max must be 3 positive numbers, got {self.rate_max}")
+        for name in ("speed_max", "rho"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"FlightLimits.{name} must be positive and finite, got {v}")
+        for name in ("floor", "margin"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"FlightLimits.{name} must be >= 0 and finite, got {v}")
+        if self.geofence is not None:
+            g = np.asarray(self.geofence, dtype=float)
+            if g.shape != (3, 2) or not np.all(np.isfinite(g)) or np.any(g[:, 0] >= g[:, 1]):
+                raise ValueError(
+                    f"FlightLimits.geofence must be ((xlo, xhi), (ylo, yhi), (zlo, zhi)) with "
+                    f"lo < hi, got {self.geofence}"
+                )
+
+    def with_arena(self, arena: Sequence[Sequence[float]] | None) -> FlightLimits:
+        """These limits with the geofence set to ``arena`` less the margin (if not set)."""
+        if self.geofence is not None or arena is None:
+            return self
+        a = np.asarray(arena, dtype=float)
+        fence = tuple((float(lo + self.margin), float(hi - self.margin)) for lo, hi in a)
+        return FlightLimits(**{**self.__dict__, "geofence": fence})
+
+
+def flight_limit_options(
+    model: Quadrotor,
+    limits: FlightLimits,
+    *,
+    vel_idx: Sequence[int],
+    rate_idx: Sequence[int],
+    pos_idx: Sequence[int] = (0, 1, 2),
+) -> dict[str, Any]:
+    """OCP options for the model's state limits plus ``limits``, all soft with L1 penalties."""
+    lim = model.state_limits
+    idx, lb, ub = list(lim.idx), list(lim.lb), list(lim.ub)
+
+    def bound(i: int, lo: float, hi: float) -> None:
+        if i in idx:
+            j = idx.index(i)
+            lb[j], ub[j] = max(lb[j], lo), min(ub[j], hi)
+        else:
+            idx.append(int(i))
+            lb.append(float(lo))
+            ub.append(float(hi))
+
+    for i, r in zip(rate_idx, limits.rate_max, strict=True):
+        bound(i, -r, r)
+    fence = limits.geofence
+    if fence is not None:
+        for i, (lo, hi) in zip(pos_idx, fence, strict=True):
+            bound(i, lo, hi)
+    bound(pos_idx[2], limits.floor, np.inf)
+    v = [int(i) for i in vel_idx]
+    up_z = model.up_z
+
+    def h(x: ca.SX, u: ca.SX, p: ca.SX) -> ca.SX:
+        vb = ca.vertcat(*[x[i] for i in v])
+        return ca.vertcat(up_z(x), ca.dot(vb, vb))
+
+    nb = len(idx)
+    ns = nb + 2
+    w = np.full(ns, float(limits.rho))
+    z = np.zeros(ns)
+    return {
+        "idxbx": idx,
+        "lbx": np.asarray(lb, dtype=float),
+        "ubx": np.asarray(ub, dtype=float),
+        "idxsbx": list(range(nb)),
+        "con_h_expr": h,
+        "lh": [float(np.cos(limits.tilt_max)), 0.0],
+        "uh": [1.0 + 1e-9, float(limits.speed_max) ** 2],
+        "idxsh": [0, 1],
+        "Zl": z,
+        "Zu": z.copy(),
+        "zl": w,
+        "zu": w.copy(),
+        "Zl_e": np.zeros(nb),
+        "Zu_e": np.zeros(nb),
+        "zl_e": np.full(nb, float(limits.rho)),
+        "zu_e": np.full(nb, float(limits.rho)),
+    }
