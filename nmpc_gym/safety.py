@@ -28,6 +28,7 @@ import math
 import time
 from typing import Any, TypedDict
 
+import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
@@ -195,6 +196,15 @@ class SafetyFilter:
         self._ubx = np.asarray(ocp.ubx, dtype=float)
         self._initialised = False
         self.last_result: RTIResult | None = None
+        # constraint evaluation for the episode report: box rows and h rows of the OCP
+        names = list(getattr(model, "state_names", ())) or [f"x{i}" for i in range(model.nx)]
+        self._box_names = [names[i] for i in self._idxbx]
+        self._h_fun = None
+        if ocp.nh:
+            self._h_fun = BufferedFunction(ca.Function("h", [ocp.x, ocp.u, ocp.pp], [ocp.h_expr]))
+            self._lh, self._uh = np.asarray(ocp.lh, float), np.asarray(ocp.uh, float)
+        self._last_p = np.zeros(ocp.pp.numel()) if ocp.n_p else np.zeros(0)
+        self._stats_reset()
 
     # ------------------------------------------------------------------ public API
     @property
@@ -208,10 +218,77 @@ class SafetyFilter:
         return self._X.copy(), self._U.copy()
 
     def reset(self) -> None:
-        """Forget the previous solution (call at every episode start)."""
+        """Forget the previous solution and the episode statistics (call at every episode
+        start)."""
         self.solver.reset()
         self._initialised = False
         self.last_result = None
+        self._stats_reset()
+
+    # ------------------------------------------------------------------ episode report
+    def _stats_reset(self) -> None:
+        self._n = self._n_mod = self._n_fb = 0
+        self._mod_sum = 0.0
+        self._status: dict[str, int] = {}
+        self._loop: list[float] = []
+        self._solve: list[float] = []
+        nb = len(self._box_names) if hasattr(self, "_box_names") else 0
+        self._box_excess = np.zeros(nb)
+        self._h_excess = np.zeros(self.ocp.nh)
+
+    def record_state(self, x: Any, u: Any = None) -> None:
+        """Count the constraint excess of a (measured) state into the episode report.
+
+        The filter records every state it is called with; a loop records the last state
+        of an episode too (the wrapper does). Non-finite states are skipped.
+        """
+        x = np.asarray(x, dtype=float).reshape(self.model.nx)
+        if not np.all(np.isfinite(x)):
+            return
+        if self._idxbx.size:
+            z = x[self._idxbx]
+            e = np.maximum(np.maximum(self._lbx - z, z - self._ubx), 0.0)
+            np.maximum(self._box_excess, e, out=self._box_excess)
+        if self._h_fun is not None:
+            uu = np.zeros(self.model.nu) if u is None else u
+            h = self._h_fun(x, uu, self._last_p)[0].ravel()
+            e = np.maximum(np.maximum(self._lh - h, h - self._uh), 0.0)
+            np.maximum(self._h_excess, e, out=self._h_excess)
+
+    def episode_report(self) -> dict[str, Any]:
+        """What the filter did since the last :meth:`reset`, JSON-ready.
+
+        Keys: ``steps``, ``modified_steps``, ``modified_fraction``, ``mean_modification``
+        (mean ``max|applied - proposed|`` over the modified steps), ``fallbacks``,
+        ``qp_status`` (counts), ``max_excess`` (per constraint: the largest violation of
+        each state bound and nonlinear constraint over the recorded states, in the
+        constraint's units), ``loop_time_us`` / ``solve_time_us`` (median, p99, max).
+        """
+
+        def pct(v: list[float]) -> dict[str, float | None]:
+            if not v:
+                return {"median": None, "p99": None, "max": None}
+            a = np.asarray(v)
+            return {
+                "median": float(np.median(a)),
+                "p99": float(np.percentile(a, 99)),
+                "max": float(a.max()),
+            }
+
+        excess = {f"{n} bound": float(e) for n, e in zip(self._box_names, self._box_excess)}  # noqa: B905
+        excess.update({f"h[{j}]": float(e) for j, e in enumerate(self._h_excess)})
+        n = self._n
+        return {
+            "steps": n,
+            "modified_steps": self._n_mod,
+            "modified_fraction": self._n_mod / n if n else 0.0,
+            "mean_modification": self._mod_sum / self._n_mod if self._n_mod else 0.0,
+            "fallbacks": self._n_fb,
+            "qp_status": dict(self._status),
+            "max_excess": excess,
+            "loop_time_us": pct(self._loop),
+            "solve_time_us": pct(self._solve),
+        }
 
     def __call__(
         self, x: Any, proposal: Any = None, *, params: Any = None
@@ -237,6 +314,7 @@ class SafetyFilter:
         x = self._check_state(x)
         if P is not None:
             self.solver.set_params(P)
+            self._last_p = P[0]
         repaired = False
         if np.all(np.isfinite(x)):
             if a is None:
@@ -267,13 +345,24 @@ class SafetyFilter:
             applied, fallback = np.clip(u0, self._lbu, self._ubu), True
         proposed = self._U[0].copy() if a is None else a
         t2 = time.perf_counter()
+        dev = float(np.max(np.abs(applied - proposed)))
+        modified = dev > self.tol
+        status = str(res.status)
+        self._n += 1
+        self._n_mod += modified
+        self._mod_sum += dev if modified else 0.0
+        self._n_fb += fallback
+        self._status[status] = self._status.get(status, 0) + 1
+        self._loop.append((t2 - t0) * 1e6)
+        self._solve.append(float(res.time_total))
+        self.record_state(x)
         report: FilterReport = {
             "proposed": proposed,
             "applied": applied.copy(),
-            "modified": bool(np.max(np.abs(applied - proposed)) > self.tol),
+            "modified": modified,
             "max_slack": float(max(np.max(res.sl, initial=0.0), np.max(res.su, initial=0.0))),
             "predicted_violation": self._predicted_violation(res.x),
-            "qp_status": str(res.status),
+            "qp_status": status,
             "fallback": fallback,
             "reference_repaired": repaired,
             "qp_iter": int(res.qp_iter),

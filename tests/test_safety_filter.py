@@ -525,3 +525,29 @@ def test_stage_parameters_move_a_soft_constraint_every_step():
     assert peak[False] <= 1.0 + 0.02 and 1.5 < peak[True] <= 3.0 + 0.02, peak
     with pytest.raises(ValueError, match="params"):
         f.core(env.unwrapped.state, [0.0], params=np.zeros((3, 2)))
+
+
+def test_episode_report_summarises_the_episode():
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=200)
+    f = NMPCSafetyFilter(env, codegen=False)
+    f.reset(seed=1)
+    modified, statuses, peak = 0, {}, np.zeros(2)
+    for k in range(200):
+        _, _, term, trunc, info = f.step([0.05 if k < 50 else (5.0 if (k // 25) % 2 else -5.0)])
+        sf = info["safety_filter"]
+        modified += sf["modified"]
+        statuses[sf["qp_status"]] = statuses.get(sf["qp_status"], 0) + 1
+        peak = np.maximum(peak, np.abs(info["state"][2:]) - DQ_MAX)
+        assert ("safety_filter_episode" in info) == (term or trunc)
+    rep = info["safety_filter_episode"]
+    assert trunc and rep["steps"] == 200 and rep["modified_steps"] == modified > 0
+    assert rep["qp_status"] == statuses and rep["fallbacks"] == 0
+    assert rep["mean_modification"] > 4.0  # the +-5 N m proposals were cut to the 0.4 N m motor
+    excess = [rep["max_excess"]["dq1 [rad/s] bound"], rep["max_excess"]["dq2 [rad/s] bound"]]
+    np.testing.assert_allclose(excess, np.maximum(peak, 0.0), atol=1e-12)
+    assert rep["loop_time_us"]["median"] > 0
+    import json
+
+    json.dumps(rep, allow_nan=False)  # strict JSON
+    f.reset(seed=1)
+    assert f.episode_report()["steps"] == 0

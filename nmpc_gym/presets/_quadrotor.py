@@ -53,7 +53,9 @@ class FlightLimits:
             raise ValueError(f"FlightLimits.tilt_max must be in (0, pi/2) rad, got {self.tilt_max}")
         rates = np.asarray(self.rate_max, dtype=float)
         if rates.shape != (3,) or not np.all(np.isfinite(rates)) or np.any(rates <= 0):
-            raise ValueError(f"FlightLimits.rate_max must be 3 positive numbers, got {self.rate_max}")
+            raise ValueError(
+                f"FlightLimits.rate_max must be 3 positive numbers, got {self.rate_max}"
+            )
         for name in ("speed_max", "rho"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):

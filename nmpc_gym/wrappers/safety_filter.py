@@ -72,7 +72,10 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     :class:`~nmpc_gym.safety.FilterReport`: ``proposed``, ``applied``, ``modified``,
     ``max_slack``, ``predicted_violation``, ``qp_status``, ``fallback``,
     ``reference_repaired``, ``qp_iter``, ``solve_time_us``, ``rollout_time_us``,
-    ``loop_time_us``.
+    ``loop_time_us``. At the end of an episode (terminated or truncated)
+    ``info["safety_filter_episode"]`` holds :meth:`episode_report`: the max excess per
+    constraint, modified steps and the mean modification, fallbacks, QP statuses and
+    timing percentiles.
 
     Example:
         >>> import gymnasium as gym
@@ -186,6 +189,11 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def warm_start(self) -> str:
         return self.core.warm_start
 
+    def episode_report(self) -> dict[str, Any]:
+        """The filter's report of the current episode
+        (:meth:`nmpc_gym.safety.SafetyFilter.episode_report`)."""
+        return self.core.episode_report()
+
     @property
     def last_result(self) -> RTIResult | None:
         """The last :class:`~nmpc_gym.nmpc.RTIResult`."""
@@ -206,6 +214,9 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info = dict(info)
         info["safety_filter"] = report
+        if terminated or truncated:
+            self.core.record_state(self.env.unwrapped.state)
+            info["safety_filter_episode"] = self.core.episode_report()
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
