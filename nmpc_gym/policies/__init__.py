@@ -1,4 +1,4 @@
-"""Policies: LQR at equilibria, LQR switching, and DDPG reference policies in numpy.
+"""Policies: LQR at equilibria, LQR switching, and reference policies (any SB3/torch MLP) in numpy.
 
 >>> from nmpc_gym.policies import available_policies, load_policy
 >>> "pendubot-ddpg" in available_policies()
@@ -7,7 +7,13 @@ True
 
 from __future__ import annotations
 
-from nmpc_gym.policies.adapters import CallablePolicy, as_policy, observation_for
+from nmpc_gym.policies.adapters import (
+    CallablePolicy,
+    PolicyMismatch,
+    as_policy,
+    check_policy,
+    observation_for,
+)
 from nmpc_gym.policies.lqr import (
     LQR,
     HysteresisSwitch,
@@ -21,10 +27,12 @@ __all__ = [
     "LQR",
     "CallablePolicy",
     "HysteresisSwitch",
+    "PolicyMismatch",
     "ReferencePolicy",
     "SwitchingController",
     "as_policy",
     "available_policies",
+    "check_policy",
     "load_policy",
     "observation_for",
     "policy_card",

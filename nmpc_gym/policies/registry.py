@@ -18,10 +18,17 @@ from typing import Any
 import gymnasium as gym
 
 from nmpc_gym.models.base import Model
-from nmpc_gym.policies.adapters import observation_for
+from nmpc_gym.policies.adapters import PolicyMismatch, _base_env_id, observation_for
 from nmpc_gym.policies.mlp import ReferencePolicy
 
-__all__ = ["DATA_DIR", "available_policies", "load_policy", "policy_card", "policy_path"]
+__all__ = [
+    "DATA_DIR",
+    "available_policies",
+    "card_model_class",
+    "load_policy",
+    "policy_card",
+    "policy_path",
+]
 
 #: Directory of the shipped zips and cards.
 DATA_DIR = Path(str(resources.files("nmpc_gym.policies") / "data"))
@@ -77,20 +84,33 @@ def _default_model(env_id: str, env_kwargs_json: str) -> Model:
     import nmpc_gym
 
     gym.register_envs(nmpc_gym)
-    env = gym.make(env_id, **json.loads(env_kwargs_json))
+    # a filtered id: its base env (no safety filter built, nothing compiled)
+    env = gym.make(_base_env_id(env_id), **json.loads(env_kwargs_json))
     try:
         return env.unwrapped.model
     finally:
         env.close()
 
 
-def load_policy(name: str, model: Model | None = None) -> ReferencePolicy:
+def card_model_class(card: dict[str, Any]) -> type[Model] | None:
+    """The model class of the env a card's policy was trained on (``None`` if unknown)."""
+    env_id = card.get("env_id")
+    if not env_id:
+        return None
+    try:
+        return type(_default_model(env_id, "{}"))
+    except gym.error.Error:
+        return None
+
+
+def load_policy(name: str, model: Model | None = None, codegen: bool = True) -> ReferencePolicy:
     """Load a shipped reference policy as a numpy :class:`ReferencePolicy`.
 
     Args:
         name: registry name, e.g. ``"pendubot-ddpg"`` (see :func:`available_policies`).
         model: dynamics for rollouts (default: the nominal model of the env the
-            policy was trained on).
+            policy was trained on); must be of that env's model class.
+        codegen: allow compiling the rollout to C (see :class:`ReferencePolicy`).
 
     Returns:
         The policy: ``pi(obs)`` gives the physical action (N m for the Pendubot),
@@ -99,9 +119,17 @@ def load_policy(name: str, model: Model | None = None) -> ReferencePolicy:
 
     Raises:
         ValueError: for an unknown name (the message lists the available ones).
+        PolicyMismatch: (a ``ValueError``) for a ``model`` of another robot.
     """
     card = policy_card(name)
     env_id = card["env_id"]
+    if model is not None:
+        trained = card_model_class(card)
+        if trained is not None and type(model) is not trained:
+            raise PolicyMismatch(
+                f"load_policy: policy {name!r} was trained on {env_id} (model "
+                f"{trained.__name__}); the model given is {type(model).__name__}"
+            )
     model = (
         model
         if model is not None
@@ -116,4 +144,5 @@ def load_policy(name: str, model: Model | None = None) -> ReferencePolicy:
         dt=card.get("dt"),
         name=name,
         card=card,
+        codegen=codegen,
     )
