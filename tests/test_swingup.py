@@ -78,6 +78,11 @@ def test_filtered_swingup_succeeds_within_the_limits(policy_name, variant):
     assert len(rec["x"]) == len(rec["u"]) + 1 == e0.length + 1
     assert rec["lqr"].any() and not rec["lqr"][0]  # DDPG first, then the LQR
     assert s["solve_us"]["median"] > 0 and s["loop_us"]["median"] > 0
+    # proposed (the policy's reference input) vs applied (what the plant got): the filter
+    # changes the input where the policy would break a velocity limit, never beyond u_max
+    assert rec["proposed"].shape == rec["u"].shape
+    assert np.max(np.abs(rec["u"])) <= float(run.model.u_max[0])
+    assert np.max(np.abs(rec["proposed"] - rec["u"])) > 1e-3
 
 
 def test_policy_alone_breaks_the_bounds(policy_name):

@@ -198,7 +198,7 @@ def run_episode(
     detector = UprightHold(model, dt, tol, hold)
     x = base.state
     detector.update(x)
-    X, U, on = [x], [], []
+    X, U, P, on = [x], [], [], []
     stats = LoopStats()
     ret = 0.0
     modified = 0
@@ -208,7 +208,8 @@ def run_episode(
             ctrl.switch.update(x)
             _, r, term, trunc, info = env.step(None)
             sf = info["safety_filter"]
-            u = sf["applied"]
+            u = info["applied_action"]  # what the plant received
+            P.append(np.asarray(sf["proposed"], dtype=float).ravel())
             stats.solve_us.append(sf["solve_time_us"])
             stats.loop_us.append(sf["loop_time_us"])
             stats.fallbacks += int(sf["fallback"])
@@ -217,6 +218,7 @@ def run_episode(
             u = ctrl(x)
             stats.loop_us.append((time.perf_counter() - t0) * 1e6)
             _, r, term, trunc, info = env.step(u)
+            P.append(np.asarray(u, dtype=float).ravel())
             u = info["applied_action"]
         ret += float(r)
         x = base.state
@@ -235,6 +237,7 @@ def run_episode(
             "t": dt * np.arange(len(X)),
             "x": np.array(X),
             "u": np.array(U),
+            "proposed": np.array(P),
             "lqr": np.array(on),
             "swingup_time": res.swingup_time,
         }
@@ -422,6 +425,48 @@ def plot_record(rec: dict[str, Any], path: str | Path, title: str, model: Any) -
     return save_figure(fig, path)
 
 
+def plot_overlay(runs: Sequence[Any], path: str | Path, seed: int) -> Path:
+    """The safety-filter picture: every variant on one seed, velocities against the model's
+    limits and the torque the plant received, with the filter's proposal (the policy's
+    reference input) dotted, so what the filter changed is visible.
+
+    Args:
+        runs: :class:`VariantRun` s with a recorded first episode.
+        path: PNG path.
+        seed: the recorded seed (title).
+    """
+    runs = [r for r in runs if r.record is not None]
+    model = runs[0].model
+    lim = model.state_limits
+    names = [n.split(" ")[0] for n in model.state_names]
+    unit = model.state_names[lim.idx[0]].split(" ", 1)[1]
+    uname, uunit = model.input_names[0].split(" ", 1)
+    fig, ax = new_figure(len(lim) + 1, 1, figsize=(9, 2.4 * (len(lim) + 1)), sharex=True)
+    for k, r in enumerate(runs):
+        rec, color = r.record, f"C{k}"
+        for a, i in zip(ax[:-1], lim.idx, strict=True):
+            a.plot(rec["t"], rec["x"][:, i], color=color, lw=1.2, label=r.label)
+        ax[-1].step(rec["t"][:-1], rec["u"][:, 0], where="post", color=color, lw=1.2,
+                    label=f"{r.name}: applied")  # fmt: skip
+        if r.config is not None:
+            ax[-1].step(rec["t"][:-1], rec["proposed"][:, 0], where="post", color=color,
+                        lw=1.0, ls=":", zorder=3, label=f"{r.name}: proposed")  # fmt: skip
+    for a, i, lo, hi in zip(ax[:-1], lim.idx, lim.lb, lim.ub, strict=True):
+        a.axhline(hi, color="k", ls="--", lw=0.8, label=f"{names[i]} limit")
+        a.axhline(lo, color="k", ls="--", lw=0.8)
+        a.set_ylabel(f"{names[i]} {unit}")
+    ax[-1].axhline(float(model.u_max[0]), color="r", ls="--", lw=0.8, label=f"{uname} limit")
+    ax[-1].axhline(float(model.u_min[0]), color="r", ls="--", lw=0.8)
+    ax[-1].set_ylabel(f"{uname} {uunit}")
+    ax[-1].set_xlabel("time [s]")
+    for a in ax:
+        a.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+        a.grid(alpha=0.3)
+    fig.suptitle(f"Pendubot swing-up, seed {seed}: policy alone vs the safety filters",
+                 fontsize="medium")  # fmt: skip
+    return save_figure(fig, path)
+
+
 def _fmt(v: float | None, nd: int = 3) -> str:
     return "-" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
 
@@ -474,16 +519,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C"
     )
-    p.add_argument(
-        "--plot-variant",
-        default="thesis-l1",
-        help="variant plotted as swingup.png (default: the best measured, thesis-l1)",
-    )
     args = p.parse_args(argv)
 
     out = output_dir(args.out)
     seeds = [args.seed + i for i in range(args.episodes)]
-    plot_variant = args.plot_variant if args.plot_variant in args.variants else args.variants[-1]
     runs: list[VariantRun] = []
     bar = progress(None, "swing-up episodes", total=len(seeds) * len(args.variants))
     with bar:
@@ -511,13 +550,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     write_rows(out / "episodes.csv", [row for r in runs for row in r.rows()])
     (out / "table.txt").write_text(table + "\n")
-    pngs = []
+    pngs = [plot_overlay(runs, out / "swingup.png", seeds[0])]
     for r in runs:
         if r.record is None:
             continue
         title = f"Pendubot swing-up, seed {seeds[0]}: {r.label}"
-        if r.name == plot_variant:
-            pngs.insert(0, plot_record(r.record, out / "swingup.png", title, r.model))
         pngs.append(plot_record(r.record, out / f"swingup_{r.name}.png", title, r.model))
     print(f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}, " + ", ".join(map(str, pngs)))
     return 0
