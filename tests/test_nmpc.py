@@ -432,22 +432,28 @@ def test_c_condensing_sqp_matches_ipopt_with_active_soft_constraints(pendubot_re
     np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
 
 
-@pytest.mark.parametrize("qp_solver", ["daqp_condensed", "osqp_condensed"])
-def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver):
-    """Same RTI steps with the C kernel (Riccati shortcut when nothing is active) and
-    with numpy condensing, in a closed loop whose first steps saturate the inputs
-    (``b`` is reset to ``a``'s iterate before every step: both solve the same QP)."""
+@pytest.mark.parametrize(
+    "qp_solver, riccati_iters",
+    [("daqp_condensed", 10), ("daqp_condensed", 0), ("osqp_condensed", 10)],
+)
+def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver, riccati_iters):
+    """Same RTI steps with the C kernel (Riccati shortcut when nothing is active, the
+    Riccati active set on the saturated inputs, or the dense QP) and with numpy
+    condensing, in a closed loop whose first steps saturate the inputs (``b`` is reset
+    to ``a``'s iterate before every step: both solve the same QP)."""
     model = Crazyflie()
     ocp = crazyflie_ocp(N=15)
     _c_or_skip(ocp.nx, ocp.nu, 0, 0)
     x_h, u_h = model.hover()
     xr, _ = model.hover((0.2, -0.1, 0.3))
     yref = np.tile(np.concatenate([xr, u_h]), (15, 1))
-    a = RTISolver(ocp, qp_solver=qp_solver, condensing="c", codegen=False)
+    a = RTISolver(
+        ocp, qp_solver=qp_solver, condensing="c", codegen=False, riccati_iters=riccati_iters
+    )
     b = RTISolver(ocp, qp_solver=qp_solver, condensing="numpy", codegen=False)
     F = model.simulator(0.015)
     x = x_h.copy()
-    shortcut = active = 0
+    paths = []
     for s in (a, b):
         s.reset(x_h, u_h)
         s.set_reference(yref, xr)
@@ -459,11 +465,11 @@ def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver):
         np.testing.assert_allclose(ra.u, rb.u, atol=tol)
         np.testing.assert_allclose(ra.x, rb.x, atol=tol * 10)
         assert np.all((ra.u0 >= 0) & (ra.u0 <= 22))
-        shortcut += ra.qp_iter == 0
-        active += ra.qp_iter > 0
+        paths.append(a.last_path)
         x = F(x, ra.u0)[0].copy()
-    if qp_solver == "daqp_condensed":
-        assert shortcut > 0 and active > 0  # both paths exercised
+    if qp_solver == "daqp_condensed":  # both paths exercised
+        active = "riccati_active_set" if riccati_iters else "qp"
+        assert "shortcut" in paths and active in paths, paths
 
 
 def test_c_condensing_nan_linearization_is_caught():

@@ -56,6 +56,15 @@ typedef struct {
     double *kff;       /* N x nu */
     double *work;      /* see work_size() */
     long N, ldh, lda, skip;
+    /* optional row penalties of riccati() (NULL: none), N NG + NGE values each:
+     * 0.5 w_i (r_i - b_i)^2 + q_i (r_i - b_i) on the linearised row r_i */
+    const double *wr, *qr, *br;
+    /* optional fixed inputs of riccati() (NULL: none), N NU values: NaN = free, else
+     * du_k[i] is fixed to the value (an active input bound); gop (N NU (NW+1), written
+     * by riccati when ufix is set) and mu (N NU, written by forward when not NULL):
+     * the gradient of the cost-to-go w.r.t. du_k, mu_k = Sb dx_k + Rb du_k + rb */
+    const double *ufix;
+    double *gop, *mu;
 } cond_args;
 
 long work_size(long N) {
@@ -308,6 +317,36 @@ int condense(cond_args *a) {
 /* Unconstrained Riccati factorisation (backward sweep) of the multiple-shooting QP
  * without inequality constraints: du_k = K_k dx_k + kff_k. Returns 0, or k+1 if the
  * reduced Hessian R + B^T P B of stage k is not positive definite. */
+/* Stage blocks with the row penalties of a->wr/qr/br added (Gauss-Newton form of
+ * an eliminated soft-constraint slack, thesis (2.58)):
+ *   H += C^T diag(w) C,  g += C^T (w (v - b) + q)
+ * for the nr rows (C nr x n col-major, values v). Returns 1 if a penalty applies
+ * (then Hm/gm hold the modified blocks, leading dimension n), else 0. */
+static int penalised(const cond_args *a, long r0, int nr, int n, const double *Hk, int ldh,
+                     const double *gk, const double *Ck, const double *vk, double *Hm,
+                     double *gm) {
+    if (!a->wr) return 0;
+    int any = 0;
+    for (int i = 0; i < nr; ++i) any |= a->wr[r0 + i] != 0.0;
+    if (!any) return 0;
+    for (int j = 0; j < n; ++j) {
+        for (int i = 0; i < n; ++i) Hm[i + j * n] = Hk[i + j * ldh];
+        gm[j] = gk[j];
+    }
+    for (int i = 0; i < nr; ++i) {
+        const double wi = a->wr[r0 + i];
+        if (wi == 0.0) continue;
+        const double e = wi * (vk[i] - a->br[r0 + i]) + a->qr[r0 + i];
+        for (int j = 0; j < n; ++j) {
+            const double cj = Ck[i + j * nr];
+            gm[j] += cj * e;
+            const double wc = wi * cj;
+            for (int l = 0; l < n; ++l) Hm[l + j * n] += wc * Ck[i + l * nr];
+        }
+    }
+    return 1;
+}
+
 int riccati(cond_args *a) {
     const long N = a->N;
     double *w = a->work;
@@ -318,12 +357,26 @@ int riccati(cond_args *a) {
     double *p = w; w += NX;
     double *pn = w; w += NX;
     double *y = w; w += NX;
-    memcpy(P, a->He, sizeof(double) * NX * NX);
-    memcpy(p, a->ge, sizeof(double) * NX);
+    {
+        double Hm[NX * NX], gm[NX];
+        if (NGE > 0 && penalised(a, N * NG, NGE, NX, a->He, NX, a->ge, a->Ce, a->ve, Hm, gm)) {
+            memcpy(P, Hm, sizeof(double) * NX * NX);
+            memcpy(p, gm, sizeof(double) * NX);
+        } else {
+            memcpy(P, a->He, sizeof(double) * NX * NX);
+            memcpy(p, a->ge, sizeof(double) * NX);
+        }
+    }
     for (long k = N - 1; k >= 0; --k) {
         const double *Mk = a->M + k * NX * (NW + 1);
         const double *Hk = a->H + k * NW * NW;
         const double *gk = a->g + k * NW;
+        double Hm[NW * NW], gm[NW];
+        if (NG > 0 && penalised(a, k * NG, NG, NW, Hk, NW, gk, a->C + k * NG * NW, a->v + k * NG,
+                                Hm, gm)) {
+            Hk = Hm;
+            gk = gm;
+        }
         stage_products(P, p, Mk, PA, PB, y);
         double Rb[NU * NU], Sb[NU * NX], rb[NU]; /* column-major */
         v4d Atp[NX * NV], Btp[NX * NVU];
@@ -331,6 +384,40 @@ int riccati(cond_args *a) {
         mm_u(NX, Sb, Hk + NX, NW, Btp, PA);
         mm_u(1, rb, gk + NX, NW, Btp, y);
         mm_u(NU, Rb, Hk + NX + NX * NW, NW, Btp, PB);
+        /* fixed inputs: K_A = 0, kff_A = b_A; the free ones minimise with du_A fixed
+         * (Rb_FF u_F = -(Sb_F dx + rb_F + Rb_FA b_A)): Rb becomes block diagonal with
+         * an identity on the fixed components, and the rhs carries Rb_FA b_A. */
+        int fixed[NU];
+        int nfix = 0;
+        const double *uf = a->ufix ? a->ufix + k * NU : 0;
+        if (uf) {
+            double *gk_op = a->gop + k * NU * (NW + 1);
+            for (int j = 0; j < NX; ++j)
+                for (int i = 0; i < NU; ++i) gk_op[i + j * NU] = Sb[i + j * NU];
+            for (int j = 0; j < NU; ++j)
+                for (int i = 0; i < NU; ++i) gk_op[i + (NX + j) * NU] = Rb[i + j * NU];
+            for (int i = 0; i < NU; ++i) gk_op[i + NW * NU] = rb[i];
+            for (int i = 0; i < NU; ++i) {
+                fixed[i] = !isnan(uf[i]);
+                nfix += fixed[i];
+            }
+            if (nfix) {
+                for (int i = 0; i < NU; ++i) {
+                    if (fixed[i]) continue;
+                    for (int j = 0; j < NU; ++j)
+                        if (fixed[j]) rb[i] += Rb[i + j * NU] * uf[j];
+                }
+                for (int i = 0; i < NU; ++i)
+                    for (int j = 0; j < NU; ++j)
+                        if ((fixed[i] || fixed[j]) && i != j) Rb[i + j * NU] = 0.0;
+                for (int i = 0; i < NU; ++i) {
+                    if (!fixed[i]) continue;
+                    Rb[i + i * NU] = 1.0;
+                    rb[i] = -uf[i];
+                    for (int j = 0; j < NX; ++j) Sb[i + j * NU] = 0.0;
+                }
+            }
+        }
         /* Cholesky Rb = L L^T (lower, in place) */
         double scale = 0.0;
         for (int i = 0; i < NU; ++i) scale = fmax(scale, fabs(Rb[i + i * NU]));
@@ -369,7 +456,13 @@ int riccati(cond_args *a) {
             kf[i] = X[i + NX * NU];
         }
         if (k == 0) break;
-        /* P <- Q + A^T P A + Sb^T K,  p <- q + A^T y + Sb^T kff */
+        /* P <- Q + A^T P A + Sb^T K,  p <- q + A^T y + Sb^T kff (with the original Sb:
+         * also right with fixed inputs, K_A = 0, kff_A = b_A) */
+        if (uf && nfix) {
+            const double *gk_op = a->gop + k * NU * (NW + 1);
+            for (int j = 0; j < NX; ++j)
+                for (int i = 0; i < NU; ++i) Sb[i + j * NU] = gk_op[i + j * NU];
+        }
         double SbT[NX * NU];
         for (int i = 0; i < NX; ++i)
             for (int l = 0; l < NU; ++l) SbT[i + l * NX] = Sb[l + i * NU];
@@ -412,6 +505,16 @@ int forward(cond_args *a, const double *dx0, double *dx, double *du, double *row
                 double s = kf[i];
                 for (int l = 0; l < NX; ++l) s += K[i * NX + l] * x[l];
                 u[i] = s;
+            }
+        }
+        if (a->mu) {
+            const double *G = a->gop + k * NU * (NW + 1);
+            double *m = a->mu + k * NU;
+            for (int i = 0; i < NU; ++i) {
+                double s = G[i + NW * NU];
+                for (int l = 0; l < NX; ++l) s += G[i + l * NU] * x[l];
+                for (int l = 0; l < NU; ++l) s += G[i + (NX + l) * NU] * u[l];
+                m[i] = s;
             }
         }
         double o[NX];

@@ -265,6 +265,7 @@ class _CondArgs(ctypes.Structure):
             "work",
         )
     ] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
+    _fields_ += [(n, ctypes.c_void_p) for n in ("wr", "qr", "br", "ufix", "gop", "mu")]
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -328,6 +329,15 @@ class CCondenser:
         for name in ("Hux", "gu", "Gx", "gc", "K", "kff", "work"):
             arr = getattr(self, name)
             setattr(a, name, _ptr(arr) if arr.size else None)
+        nrow = N * ng + ng_e
+        #: row penalties of :meth:`riccati` (``penalised=True``): ``0.5 wr (r - br)^2 +
+        #: qr (r - br)`` on each linearised row ``r`` (all ``N ng + ng_e`` rows)
+        self.wr, self.qr, self.br = np.zeros(nrow), np.zeros(nrow), np.zeros(nrow)
+        #: fixed input steps of :meth:`riccati` (``fixed=True``): NaN = free; and the
+        #: cost-to-go gradient w.r.t. each input written by :meth:`forward` (``mu=True``)
+        self.ufix = np.full(nU, np.nan)
+        self.mu = np.zeros(nU)
+        self._gop = np.zeros(N * nu * (nx + nu + 1))
         a.Hqp = _ptr(Hqp)
         a.Aqp = _ptr(Aqp) if Aqp.size else None
         a.N, a.ldh, a.lda, a.skip = N, Hqp.shape[1], max(Aqp.shape[1], 1), skip
@@ -353,10 +363,37 @@ class CCondenser:
         """Condense the bound stage blocks; False if an output is not finite."""
         return self._condense(self._ref) == 0
 
-    def riccati(self) -> bool:
+    def riccati(self, penalised: bool = False, fixed: bool = False) -> bool:
         """Unconstrained Riccati backward sweep into :attr:`K`, :attr:`kff`; False if
-        a reduced Hessian ``R + B^T P B`` is not positive definite."""
+        a reduced Hessian ``R + B^T P B`` is not positive definite.
+
+        ``penalised``: add the row penalties :attr:`wr`, :attr:`qr`, :attr:`br` to the
+        stage costs (eliminated soft-constraint slacks, ``H += C^T W C``,
+        ``g += C^T (W (v - b) + q)``). ``fixed``: the inputs with a finite
+        :attr:`ufix` are fixed to it (active input bounds: zero gain, the value as
+        feed-forward; the free inputs minimise given them), and the gradient operator
+        of :attr:`mu` is stored for :meth:`forward`."""
+        a = self._args
+        if penalised:
+            a.wr, a.qr, a.br = _ptr(self.wr), _ptr(self.qr), _ptr(self.br)
+        else:
+            a.wr = a.qr = a.br = None
+        if fixed:
+            a.ufix, a.gop = _ptr(self.ufix), _ptr(self._gop)
+        else:
+            a.ufix = a.gop = None
+        a.mu = None
         return self._riccati(self._ref) == 0
+
+    def forward_mu(self, ptrs: tuple) -> None:
+        """:meth:`forward` with the Riccati gains that also writes :attr:`mu`, the
+        gradient of the cost-to-go w.r.t. each input step (after ``riccati(fixed=True)``)."""
+        a = self._args
+        a.mu = _ptr(self.mu)
+        try:
+            self._forward(*ptrs, 1)
+        finally:
+            a.mu = None
 
     def forward_pointers(
         self, dx0: np.ndarray, dx: np.ndarray, du: np.ndarray, rows: np.ndarray | None = None

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["DAQPDense", "OSQPDense", "OSQPSparse", "QPOutput", "daqp_available"]
+__all__ = ["DAQPDense", "OSQPDense", "OSQPSparse", "QPOutput", "SoftRows", "daqp_available"]
 
 
 @dataclass
@@ -55,6 +55,14 @@ class DAQPDense:
     Args:
         iter_limit: active-set iteration limit.
         primal_tol, dual_tol: DAQP tolerances.
+        warm_start: seed each solve with the previous active set (and working sets).
+        soft: slack structure of the condensed QP (:class:`SoftRows`); with it the
+            backend solves the soft-constrained QP (2.58) in the inputs only and adds
+            slack columns **on demand** (see :meth:`solve`).
+        screen: solve with a working set of the constraint rows (exact, see
+            :meth:`solve`); False hands every row to DAQP.
+        max_rounds: cap on the working-set rounds of one call; the last round is
+            the full QP.
     """
 
     name = "daqp"
@@ -65,45 +73,263 @@ class DAQPDense:
         primal_tol: float = 1e-9,
         dual_tol: float = 1e-12,
         warm_start: bool = True,
+        soft: SoftRows | None = None,
+        screen: bool = True,
+        max_rounds: int = 20,
     ) -> None:
         import daqp
 
         self._daqp = daqp
         self._opts = {"iter_limit": iter_limit, "primal_tol": primal_tol, "dual_tol": dual_tol}
+        self.primal_tol = float(primal_tol)
         self.warm_start = bool(warm_start)
-        self._sense: np.ndarray | None = None
-        self._zeros: np.ndarray | None = None
+        self.soft = soft if soft is not None else SoftRows.empty()
+        self.screen = bool(screen)
+        self.max_rounds = max(int(max_rounds), 1)
+        self._sense_u: np.ndarray | None = None  # (nU,) sense of the input bounds
+        self._sense_r: np.ndarray | None = None  # (nr,) sense of all rows
+        self._rows_prev: np.ndarray | None = None  # (nr,) rows active at the last call
+        self._mode = np.zeros(2 * self.soft.n, dtype=np.int8)  # soft-side modes kept
+        self.rounds = 0  #: DAQP solves in the last call
+        self.n_rows = 0  #: constraint rows in the last call's final QP
+        self.n_slack = 0  #: slack columns in the last call's final QP
 
-    def solve(self, H, f, A, lo, hi) -> QPOutput:
-        """``lo <= (v, A v) <= hi``: the first ``n`` entries are simple bounds.
+    def solve(self, H, f, A, lo, hi, guess: np.ndarray | None = None) -> QPOutput:
+        """``lo <= (du, A du) <= hi`` plus the slacks of :attr:`soft`; returns ``(du, sl, su)``.
 
-        Warm start: the active set of the previous solve (read off its multipliers:
-        ``sense = 1`` upper, ``3`` lower bound active) seeds the next one. In RTI the
-        active set changes little between sampling instants, so this cuts DAQP's
-        iterations several-fold, most of all with many slack variables whose
-        ``s >= 0`` bounds are active (L1 penalties). DAQP repairs a wrong guess; if
-        the warm-started solve fails it is retried cold.
+        ``H, f`` are the condensed QP (2.37) in the ``n = N nu`` inputs, ``A`` every
+        constraint row, the first ``n`` entries of ``lo, hi`` the input bounds.
+
+        **Slacks without slack variables.** The condensed form of (2.58) has two slack
+        variables per soft row (``lo - sl <= a du <= hi + su``, ``sl, su >= 0``, cost
+        ``0.5 Z s^2 + z s``): ``N nu + 2 ns`` variables, and DAQP's setup grows as the
+        cube of that. At an RTI solution most soft rows hold, so every soft side
+        (row, lower/upper) is in one of three modes:
+
+        * *hard* (default): the row side is a plain constraint. Exact iff its
+          multiplier stays within the L1 weight, ``|lambda| <= z`` (the slack's bound
+          multiplier is then ``z - |lambda| >= 0`` at ``s = 0``); beyond it the side
+          becomes *eliminated* (``Z > 0``) or a *slack column* (pure L1);
+        * *eliminated*: the side is known violated, ``s = a du - hi > 0``, so the
+          slack is substituted: the side is dropped and ``0.5 Z (a du - hi)^2 +
+          z (a du - hi)`` is added to the cost (``H += Z a^T a``, ``f += (z - Z hi) a``).
+          Exact iff ``s >= 0`` at the solution; otherwise the side returns to *hard*,
+          and a side that flips back a second time becomes a *slack column*;
+        * *slack column*: the original slack variable (bound ``s >= 0``).
+
+        **Row screening.** DAQP forms ``A R^{-1}`` for every row it is given
+        (``O(m n^2)``), so only a working set of rows goes in: the rows active at the
+        previous call, those violated by ``guess`` (e.g. the unconstrained Riccati
+        step) and the soft rows not in hard mode. A solution that satisfies every
+        left-out row (to ``primal_tol``) is the full QP's; violated ones join.
+
+        Each check that fails changes a mode or adds a row, a side changes mode at most
+        three times, and the last of ``max_rounds`` rounds is the full slack QP, so a
+        call ends; in RTI one or two DAQP solves. An infeasible reduced QP is re-solved
+        in full. The modes and rows start from the previous call's (RTI warm start).
         """
-        m = hi.shape[0]
-        if self._sense is None or self._sense.shape[0] != m:
-            self._sense = np.zeros(m, dtype=np.int32)
-            self._zeros = np.zeros(m, dtype=np.int32)
-        out = self._solve(H, f, A, lo, hi, self._sense if self.warm_start else self._zeros)
-        if out[0] != "success" and self.warm_start and np.any(self._sense):
-            cold = self._solve(H, f, A, lo, hi, self._zeros.copy())
-            out = (cold[0], cold[1], cold[2] + out[2], cold[3])
-        status, x, iters, lam = out
+        sr = self.soft
+        nU = H.shape[0]
+        nr = A.shape[0]
+        ns = sr.n
+        if self._sense_r is None or self._sense_r.shape[0] != nr or self._sense_u.shape[0] != nU:
+            self._sense_u = np.zeros(nU, dtype=np.int32)
+            self._sense_r = np.zeros(nr, dtype=np.int32)
+            self._rows_prev = np.zeros(nr, dtype=bool)
+            self._mode = np.zeros(2 * ns, dtype=np.int8)
+        lo_u, hi_u = lo[:nU], hi[:nU]
+        lo_r, hi_r = lo[nU:], hi[nU:]
+        tol = self.primal_tol
+        if self.screen and nr:
+            rows = self._rows_prev.copy() if self.warm_start else np.zeros(nr, dtype=bool)
+            if guess is not None:
+                val = A @ guess
+                rows |= (val > hi_r - tol) | (val < lo_r + tol)
+        else:
+            rows = np.ones(nr, dtype=bool)
+        # mode per soft side (j < ns lower of soft row j, else upper of row j - ns):
+        # 0 hard, 1 eliminated, 2 slack column
+        mode = self._mode.copy() if self.warm_start else np.zeros(2 * ns, dtype=np.int8)
+        flips = np.zeros(2 * ns, dtype=np.int8)
+        Zs = np.concatenate([sr.Zl, sr.Zu])
+        zs = np.concatenate([sr.zl, sr.zu])
+        can_elim = Zs > 0
+        srow2 = np.concatenate([sr.rows, sr.rows])
+        upper2 = np.arange(2 * ns) >= ns
+        tol_z = zs + 1e-9 * (1.0 + zs)
+        if ns:  # a side without a finite bound is never violated: hard (inactive)
+            bnd2 = np.where(upper2, hi_r[srow2], lo_r[srow2])
+            mode[~np.isfinite(bnd2)] = 0
+        iters = 0
+        status, x, lam = "failed", None, None
+        ridx = np.zeros(0, dtype=int)
+        self.rounds = 0
+        for rnd in range(self.max_rounds):
+            if rnd == self.max_rounds - 1:  # safety net: the full slack QP
+                rows[:] = True
+                mode[:] = 2
+            if ns:
+                rows[srow2[mode != 0]] = True
+            ridx = np.nonzero(rows)[0]
+            self.rounds += 1
+            status, x, it, lam, cols = self._solve_ws(
+                ridx, mode, H, f, A, lo_u, hi_u, lo_r, hi_r, Zs, zs, srow2, upper2
+            )
+            iters += it
+            if status == "infeasible" and (ridx.size < nr or np.any(mode != 2)):
+                rows[:] = True  # left-out rows / hard-treated soft sides may be the cause
+                mode[:] = 2
+                continue
+            if status != "success":
+                break
+            grow = False
+            du = x[:nU]
+            val = A @ du if (ridx.size < nr or ns) else None
+            if ridx.size < nr:  # left-out rows violated?
+                bad = ~rows & ((val > hi_r + tol) | (val < lo_r - tol))
+                if bad.any():
+                    rows |= bad
+                    grow = True
+            if ns:
+                viol = np.where(upper2, val[srow2] - hi_r[srow2], lo_r[srow2] - val[srow2])
+                # eliminated sides that hold at the solution: back to hard
+                back = (mode == 1) & (viol < -tol)
+                if back.any():
+                    flips[back] += 1
+                    mode[back] = np.where(flips[back] >= 2, 2, 0)
+                    grow = True
+                # hard-treated sides with multipliers beyond their L1 weight
+                lam_r = np.zeros(nr)
+                lam_r[ridx] = lam[cols:]
+                ls = np.where(upper2, lam_r[srow2], -lam_r[srow2])
+                need = (mode == 0) & (ls > tol_z) & ~back
+                if need.any():
+                    mode[need] = np.where(can_elim[need] & (flips[need] < 2), 1, 2)
+                    grow = True
+            if not grow:
+                break
+        self.n_rows = int(ridx.size)
+        self.n_slack = int(np.count_nonzero(mode == 2)) if ns else 0
+        if status != "success":
+            self._sense_u[:] = 0
+            self._sense_r[:] = 0
+            self._rows_prev[:] = False
+            self._mode[:] = 0
+            return QPOutput(status, None, iters)
+        v = np.zeros(nU + 2 * ns)
+        v[:nU] = x[:nU]
+        if ns:
+            s_all = np.maximum(viol, 0.0)
+            s_all[mode == 0] = 0.0
+            sc = np.nonzero(mode == 2)[0]
+            s_all[sc] = x[nU : nU + sc.size]
+            v[nU:] = s_all
+            keep = s_all > 1e-12
+            self._mode[:] = np.where(keep, np.where(mode == 2, 2, 1), 0)
+        lu, lr = lam[:nU], lam[cols:]
+        su, srr = self._sense_u, self._sense_r
+        su[:] = 0
+        su[lu > 0] = 1
+        su[lu < 0] = 3
+        srr[:] = 0
+        srr[ridx[lr > 0]] = 1
+        srr[ridx[lr < 0]] = 3
+        self._rows_prev[:] = srr != 0
+        if ns:
+            self._rows_prev[srow2[self._mode != 0]] = True
+        return QPOutput("success", v, iters)
+
+    def _solve_ws(self, ridx, mode, Hu, fu, Gu, lo_u, hi_u, lo_r, hi_r, Zs, zs, srow2, upper2):
+        """DAQP on the rows ``ridx`` with the soft sides in ``mode`` (see :meth:`solve`).
+
+        Returns ``(status, x, iters, lam, k)`` with ``k = N nu + #slack columns`` (the
+        row multipliers are ``lam[k:]``, in the order of ``ridx``).
+        """
+        nU, nr = Hu.shape[0], Gu.shape[0]
+        assert self._sense_u is not None and self._sense_r is not None
+        full = ridx.size == nr
+        Ar = Gu if full else Gu[ridx]
+        lr, hr = (lo_r, hi_r) if full else (lo_r[ridx], hi_r[ridx])
+        elim = np.nonzero(mode == 1)[0] if mode.size else mode
+        sc = np.nonzero(mode == 2)[0] if mode.size else mode
+        H, f = Hu, fu
+        if elim.size:
+            lr, hr = lr.copy(), hr.copy()
+            pos = np.searchsorted(ridx, srow2[elim])
+            up = upper2[elim]
+            a = Ar[pos]  # (ne, nU)
+            bnd = np.where(up, hr[pos], lr[pos])
+            sgn = np.where(up, 1.0, -1.0)  # s = sgn (a du - bnd)
+            Z = Zs[elim]
+            H = Hu + (a.T * Z) @ a
+            f = fu + a.T @ (sgn * zs[elim] - Z * bnd)
+            hr[pos[up]] = np.inf
+            lr[pos[~up]] = -np.inf
+        k = sc.size
         if self.warm_start:
-            self._sense[:] = 0
-            if status == "success" and lam is not None:
-                self._sense[lam > 0] = 1
-                self._sense[lam < 0] = 3
-        return QPOutput(status, x, iters)
+            sense = np.concatenate(
+                [self._sense_u, np.zeros(k, dtype=np.int32), self._sense_r[ridx]]
+            )
+        else:
+            sense = np.zeros(nU + k + ridx.size, dtype=np.int32)
+        if k == 0:
+            A = Ar
+            lo = np.concatenate([lo_u, lr])
+            hi = np.concatenate([hi_u, hr])
+        else:
+            n = nU + k
+            H2 = np.zeros((n, n))
+            H2[:nU, :nU] = H
+            d = np.arange(nU, n)
+            H2[d, d] = Zs[sc] + self.soft.reg
+            H = H2
+            f = np.concatenate([f, zs[sc]])
+            A = np.zeros((ridx.size, n))
+            A[:, :nU] = Ar
+            pos = np.searchsorted(ridx, srow2[sc])
+            A[pos, d] = np.where(upper2[sc], -1.0, 1.0)
+            lo = np.concatenate([lo_u, np.zeros(k), lr])
+            hi = np.concatenate([hi_u, np.full(k, np.inf), hr])
+        # a warm start must not mark a side active that has no finite bound
+        sense[((sense == 1) & ~np.isfinite(hi)) | ((sense == 3) & ~np.isfinite(lo))] = 0
+        out = self._solve(H, f, A, lo, hi, sense)
+        if out[0] != "success" and self.warm_start and np.any(sense):
+            cold = self._solve(H, f, A, lo, hi, np.zeros_like(sense))
+            out = (cold[0], cold[1], cold[2] + out[2], cold[3])
+        return (*out, nU + k)
+
+    def set_shift_map(self, u_src: np.ndarray, row_src: np.ndarray, soft_src: np.ndarray) -> None:
+        """How the warm start moves with the RTI shift (thesis sec. 2.5).
+
+        Each array gives, for every input / row / soft row of the QP, the index it
+        takes its warm start from after a shift (the same quantity one stage later),
+        or ``-1`` (no warm start).
+        """
+        self._shift_maps = (np.asarray(u_src), np.asarray(row_src), np.asarray(soft_src))
+
+    def shift(self) -> None:
+        """Move the warm start one stage forward (call it when the iterate is shifted)."""
+        maps = getattr(self, "_shift_maps", None)
+        if maps is None or self._sense_r is None:
+            return
+        u_src, r_src, s_src = maps
+        if u_src.size != self._sense_u.size or r_src.size != self._sense_r.size:
+            return
+        for arr, src in ((self._sense_u, u_src), (self._sense_r, r_src), (self._rows_prev, r_src)):
+            new = np.where(src >= 0, arr[np.maximum(src, 0)], 0).astype(arr.dtype)
+            arr[:] = new
+        ns = self.soft.n
+        if ns:
+            src2 = np.concatenate([s_src, np.where(s_src >= 0, s_src + ns, -1)])
+            self._mode[:] = np.where(src2 >= 0, self._mode[np.maximum(src2, 0)], 0)
 
     def reset(self) -> None:
-        """Forget the warm-start active set."""
-        if self._sense is not None:
-            self._sense[:] = 0
+        """Forget the warm start (active set, row and slack working sets)."""
+        if self._sense_r is not None:
+            self._sense_u[:] = 0
+            self._sense_r[:] = 0
+            self._rows_prev[:] = False
+        self._mode[:] = 0
 
     def _solve(self, H, f, A, lo, hi, sense):
         try:
@@ -111,9 +337,39 @@ class DAQPDense:
         except Exception:  # never let a solver exception escape into a control loop
             return ("failed", None, 0, None)
         status = _DAQP_STATUS.get(int(flag), "failed")
+        x = np.array(x)
+        if status == "success" and not np.all(np.isfinite(x)):
+            status = "failed"  # (seen after an inconsistent warm start: retried cold)
         if status != "success":
             return (status, None, int(info["iterations"]), None)
-        return (status, np.asarray(x), int(info["iterations"]), np.asarray(info["lam"]))
+        return (status, x, int(info["iterations"]), np.array(info["lam"]))
+
+
+@dataclass
+class SoftRows:
+    """Slack structure of a condensed QP: which rows are soft and their weights (2.58).
+
+    Attributes:
+        rows: index of each soft row among the QP's constraint rows.
+        Zl, Zu, zl, zu: L2 / L1 weights of the lower / upper slack of each soft row.
+        reg: quadratic regularisation added to every slack (pure L1 slacks).
+    """
+
+    rows: np.ndarray
+    Zl: np.ndarray
+    Zu: np.ndarray
+    zl: np.ndarray
+    zu: np.ndarray
+    reg: float = 0.0
+
+    @property
+    def n(self) -> int:
+        return int(self.rows.size)
+
+    @classmethod
+    def empty(cls) -> SoftRows:
+        z = np.zeros(0)
+        return cls(np.zeros(0, dtype=int), z, z, z, z)
 
 
 def _osqp_status(res) -> str:

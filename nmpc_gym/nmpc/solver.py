@@ -38,7 +38,14 @@ from nmpc_gym.nmpc.condensing import (
     sx_condensing_ops,
 )
 from nmpc_gym.nmpc.ocp import OCP
-from nmpc_gym.nmpc.qp import DAQPDense, OSQPDense, OSQPSparse, QPOutput, daqp_available
+from nmpc_gym.nmpc.qp import (
+    DAQPDense,
+    OSQPDense,
+    OSQPSparse,
+    QPOutput,
+    SoftRows,
+    daqp_available,
+)
 from nmpc_gym.nmpc.stages import PREP_OUTPUTS, build_prep
 
 __all__ = ["QP_SOLVERS", "RTIResult", "RTISolver", "RTIStatus", "choose_qp_solver"]
@@ -141,7 +148,11 @@ class RTISolver:
             on, else ``"casadi"`` for small and ``"numpy"`` for large problems.
         shift: shift the iterate after every feedback (warm start, thesis sec. 2.5).
         qp_options: options of the QP backend (OSQP settings, or DAQP ``iter_limit``,
-            ``primal_tol``, ``dual_tol``).
+            ``primal_tol``, ``dual_tol``, ``screen``).
+        riccati_iters: sweeps of the Riccati active-set path for active input bounds
+            and soft constraints (``daqp_condensed`` with the C kernel, see
+            :meth:`_riccati_active_set`); 0 solves the dense QP whenever an
+            inequality is active.
 
     Example:
         >>> from nmpc_gym.presets.pendubot import pendubot_ocp
@@ -159,6 +170,7 @@ class RTISolver:
         condensing: str = "auto",
         shift: bool = True,
         qp_options: dict[str, Any] | None = None,
+        riccati_iters: int = 10,
     ) -> None:
         if not isinstance(ocp, OCP):
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
@@ -300,22 +312,38 @@ class RTISolver:
                 **qp_options,
             )
         elif self.qp_solver == "daqp_condensed":
-            self._backend = DAQPDense(**qp_options)
+            # slack columns on demand (DAQPDense._solve_soft): the QP handed to the
+            # backend has the N nu inputs only
+            soft_rows = SoftRows(self._soft, self._Zl, self._Zu, self._zl, self._zu, reg=SLACK_REG)
+            self._backend = DAQPDense(soft=soft_rows, **qp_options)
+            where = {kj: i for i, kj in enumerate(rows)}
+            row_src = np.array([where.get((k + 1, j), -1) for k, j in rows], dtype=int)
+            soft_pos = {r: i for i, r in enumerate(soft)}
+            soft_src = np.array(
+                [soft_pos.get(int(row_src[r]), -1) if row_src[r] >= 0 else -1 for r in soft],
+                dtype=int,
+            )
+            u_src = np.where(np.arange(nU) + nu < nU, np.arange(nU) + nu, -1)
+            self._backend.set_shift_map(u_src, row_src, soft_src)
         else:
             self._backend = OSQPDense(**qp_options)
+        self._daqp = self.qp_solver == "daqp_condensed"
+        #: slack columns inside the condensed QP arrays (OSQP condensed: all of them)
+        self._slack_cols = self.qp_solver == "osqp_condensed"
         if self.condensed:
-            nv = nU + 2 * nsr
+            nv = nU + 2 * nsr if self._slack_cols else nU
             self._Hqp = np.zeros((nv, nv))
-            idx = np.arange(nU, nv)
-            self._Hqp[idx, idx] = np.concatenate([self._Zl, self._Zu]) + SLACK_REG
             nr = len(rows)
             self._Aqp = np.zeros((nr, nv))
-            self._Aqp[self._soft, nU + np.arange(nsr)] = 1.0
-            self._Aqp[self._soft, nU + nsr + np.arange(nsr)] = -1.0
             self._fqp = np.zeros(nv)
-            self._fqp[nU:] = np.concatenate([self._zl, self._zu])
+            if self._slack_cols:
+                idx = np.arange(nU, nv)
+                self._Hqp[idx, idx] = np.concatenate([self._Zl, self._Zu]) + SLACK_REG
+                self._Aqp[self._soft, nU + np.arange(nsr)] = 1.0
+                self._Aqp[self._soft, nU + nsr + np.arange(nsr)] = -1.0
+                self._fqp[nU:] = np.concatenate([self._zl, self._zu])
             self._lo = np.concatenate([np.zeros(nv), np.zeros(nr)])
-            self._hi = np.concatenate([np.zeros(nU), np.full(2 * nsr, np.inf), np.zeros(nr)])
+            self._hi = np.concatenate([np.zeros(nU), np.full(nv - nU, np.inf), np.zeros(nr)])
             self._tmp_u = np.zeros(nU)
             self._tmp_r = np.zeros(nr)
             self._zt = np.zeros(nx + 1 + nU)
@@ -341,7 +369,7 @@ class RTISolver:
             self._dxb = np.zeros((N + 1) * nx)
             self._dub = np.zeros(nU)
             self._rowb = np.zeros(N * ng + ng_e)
-            self._dvf = np.zeros(self._Hqp.shape[0])  # fast-path step: slacks stay 0
+            self._dvf = np.zeros(nU + 2 * nsr)  # fast-path step: slacks stay 0
             self._fwd = self._cc.forward_pointers(self._dx0, self._dxb, self._dub, self._rowb)
             self._GxA, self._gcA = self._cc.Gx, self._cc.gc
             self._lbdu = np.zeros(nU)
@@ -352,10 +380,23 @@ class RTISolver:
         self._ric_ok = False
         self._cond_ready = False
         self._fast_miss = True
+        #: soft sides (2 nsr: lower sides of the soft rows, then upper sides) in the
+        #: stacked rows of the stage functions, for the Riccati active-set path
+        self._riccati_iters = int(riccati_iters) if self._fast else 0
+        ab = nbx + self._soft
+        self._side_row = np.concatenate([ab, ab])
+        self._side_up = np.arange(2 * nsr) >= nsr
+        self._side_Z = np.concatenate([self._Zl, self._Zu])
+        self._side_z = np.concatenate([self._zl, self._zu])
+        self._hard_rows = np.setdiff1d(np.arange(nbx, N * ng + ng_e), ab)
+        #: how the last QP was solved: "shortcut" (unconstrained Riccati),
+        #: "riccati_active_set", "qp" (dense condensed QP) or "none"
+        self.last_path = "none"
 
         self._prepared = False
         self._initialized = False
         self._time_prep = 0.0
+        self._backend_shift = getattr(self._backend, "shift", None)
         self.reset()
 
     # ------------------------------------------------------------------------ state
@@ -649,6 +690,7 @@ class RTISolver:
         lbdu, ubdu = self._lbdu, self._ubdu
         np.subtract(self._lbu_flat, self._U_flat, out=lbdu)
         np.subtract(self._ubu_flat, self._U_flat, out=ubdu)
+        tqp0 = 0.0
         if self._ric_ok:
             t1 = time.perf_counter()
             cc.forward(self._fwd, True)
@@ -659,12 +701,19 @@ class RTISolver:
                 ok = bool(
                     np.all(vals >= self._lgA - FAST_TOL) and np.all(vals <= self._ugA + FAST_TOL)
                 )
-            tqp = (time.perf_counter() - t1) * 1e6
             if ok and _finite(du) and _finite(self._dxb):
                 self._fast_miss = False
                 self._dvf[:nU] = du
-                return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, tqp
+                self._dvf[nU:] = 0.0
+                self.last_path = "shortcut"
+                return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, (time.perf_counter() - t1) * 1e6
+            if self._riccati_iters and self._riccati_active_set(lbdu, ubdu):
+                self._fast_miss = False
+                self.last_path = "riccati_active_set"
+                return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, (time.perf_counter() - t1) * 1e6
             self._fast_miss = True
+            tqp0 = (time.perf_counter() - t1) * 1e6
+        self.last_path = "qp"
         if not self._cond_ready:
             self._finite = cc.condense()
             self._cond_ready = True
@@ -672,7 +721,9 @@ class RTISolver:
             return RTIStatus.NAN_LINEARIZATION, None, None, 0, 0.0
         self._lo[:nU] = lbdu
         self._hi[:nU] = ubdu
-        out, tqp = self._solve_condensed(cc.Hux, cc.gu, cc.Gx, cc.gc, dx0)
+        guess = self._dub if self._ric_ok and self._daqp else None  # the Riccati step
+        out, tqp = self._solve_condensed(cc.Hux, cc.gu, cc.Gx, cc.gc, dx0, guess)
+        tqp += tqp0
         if out.status != "success" or out.v is None:
             return _map_status(out.status), None, None, out.iters, tqp
         self._dub[:] = out.v[:nU]
@@ -682,8 +733,120 @@ class RTISolver:
             return RTIStatus.QP_FAILED, None, None, out.iters, tqp
         return RTIStatus.SUCCESS, dx, dv, out.iters, tqp
 
+    def _riccati_active_set(self, lbdu: np.ndarray, ubdu: np.ndarray) -> bool:
+        """Solve the QP by Riccati sweeps on an active set (no dense QP), if it applies.
+
+        Two kinds of inequality are handled inside the Riccati recursion of the
+        multiple-shooting QP (2.58), keeping its ``O(N)`` structure:
+
+        * **soft rows with** ``Z > 0`` (slack elimination): a violated side has
+          ``s = r - ub > 0`` (or ``lb - r``), so ``0.5 Z s^2 + z s`` is a quadratic
+          penalty on the linearised row ``r`` that the recursion absorbs into the
+          stage blocks (``H += Z C^T C``, :meth:`CCondenser.riccati`);
+        * **input bounds** (primal-dual active set): an active bound fixes the input
+          step (zero gain, the bound as feed-forward; the free inputs minimise given
+          it); its multiplier is the cost-to-go gradient ``mu`` w.r.t. that input,
+          which must push against the bound (``mu <= 0`` at an upper bound).
+
+        One iteration = one Riccati sweep + one forward sweep; the sets are updated
+        (penalised sides = sides violated at the iterate; fixed inputs released when
+        ``mu`` has the wrong sign, free inputs fixed when they violate a bound) until
+        they repeat: the iterate then satisfies the QP's KKT conditions exactly (the
+        semismooth Newton / primal-dual active-set method for this piecewise quadratic
+        problem). Returns False (the dense QP is solved instead) if a pure-L1 side or
+        both sides of a row are violated, a hard row is violated, or the sets do not
+        settle within ``riccati_iters`` sweeps.
+        """
+        cc = self._cc
+        assert cc is not None
+        rows = self._rowb
+        nsr, nU = self._nsr, self._nU
+        lg, ug = self._lg, self._ug
+        du, mu, ufix = self._dub, cc.mu, cc.ufix
+        tol = FAST_TOL
+        soft = nsr > 0
+        if soft:
+            ab, up = self._side_row, self._side_up
+            wr, qr, br = cc.wr, cc.qr, cc.br
+        fix_lo = du < lbdu - tol
+        fix_hi = (du > ubdu + tol) & ~fix_lo
+        act = np.zeros(0, dtype=bool)
+        viol = np.zeros(0)
+        first = True
+        for _ in range(self._riccati_iters):
+            changed = first
+            first = False
+            if soft:
+                r = rows[ab]
+                b = np.where(up, ug[ab], lg[ab])
+                viol = np.where(up, r - b, b - r)
+                act_new = viol > tol
+                if act.size == 0 or not np.array_equal(act_new, act):
+                    changed = True
+                act = act_new
+            if not changed:
+                break
+            nfix = bool(fix_lo.any() or fix_hi.any())
+            if soft:
+                if np.any(act & (self._side_Z <= 0)):
+                    return False  # a pure L1 side: needs the QP's slack column
+                wr[:] = 0.0
+                qr[:] = 0.0
+                ia = np.nonzero(act)[0]
+                sel = ab[ia]
+                if np.unique(sel).size != sel.size:
+                    return False  # both sides of one row (lb = ub): leave it to the QP
+                wr[sel] = self._side_Z[ia]
+                qr[sel] = np.where(up[ia], self._side_z[ia], -self._side_z[ia])
+                br[sel] = b[ia]
+            ufix[:] = np.nan
+            ufix[fix_lo] = lbdu[fix_lo]
+            ufix[fix_hi] = ubdu[fix_hi]
+            if not cc.riccati(penalised=soft, fixed=True):
+                return False
+            cc.forward_mu(self._fwd)
+            # input bounds: release wrong-signed multipliers, fix violations
+            rel_lo = fix_lo & (mu < -tol)
+            rel_hi = fix_hi & (mu > tol)
+            free = ~(fix_lo | fix_hi)
+            add_lo = free & (du < lbdu - tol)
+            add_hi = free & (du > ubdu + tol)
+            if nfix or add_lo.any() or add_hi.any():
+                new_lo = (fix_lo & ~rel_lo) | add_lo
+                new_hi = (fix_hi & ~rel_hi) | add_hi
+                if not (np.array_equal(new_lo, fix_lo) and np.array_equal(new_hi, fix_hi)):
+                    fix_lo, fix_hi = new_lo, new_hi
+                    first = True  # another sweep with the new fixed set
+        else:
+            return False
+        if not (np.all(du >= lbdu - tol) and np.all(du <= ubdu + tol)):
+            return False
+        hard = self._hard_rows
+        if hard.size:
+            hr = rows[hard]
+            if not (np.all(hr >= lg[hard] - tol) and np.all(hr <= ug[hard] + tol)):
+                return False
+        if not (_finite(du) and _finite(self._dxb)):
+            return False
+        # exact bound values for the fixed inputs (the sweep reproduces them to round-off)
+        np.copyto(du, lbdu, where=fix_lo)
+        np.copyto(du, ubdu, where=fix_hi)
+        dvf = self._dvf
+        dvf[:nU] = du
+        if soft:
+            s = np.where(act, viol, 0.0)
+            dvf[nU : nU + nsr] = s[:nsr]
+            dvf[nU + nsr :] = s[nsr:]
+        return True
+
     def _solve_condensed(
-        self, Hux: np.ndarray, gu: np.ndarray, Gx: np.ndarray, gc: np.ndarray, dx0: np.ndarray
+        self,
+        Hux: np.ndarray,
+        gu: np.ndarray,
+        Gx: np.ndarray,
+        gc: np.ndarray,
+        dx0: np.ndarray,
+        guess: np.ndarray | None = None,
     ) -> tuple[QPOutput, float]:
         """Embed ``dx0`` in the condensed QP (gradient, row bounds) and solve it.
 
@@ -700,7 +863,10 @@ class RTISolver:
         np.subtract(self._lgA, off, out=lo[nv:])
         np.subtract(self._ugA, off, out=hi[nv:])
         t1 = time.perf_counter()
-        out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
+        if self._daqp:
+            out: QPOutput = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi, guess)
+        else:
+            out = self._backend.solve(self._Hqp, f, self._Aqp, lo, hi)
         return out, (time.perf_counter() - t1) * 1e6
 
     def _qp_step(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
@@ -821,6 +987,8 @@ class RTISolver:
         self._X[:, :-1] = self._X[:, 1:]
         self._U[:, :-1] = self._U[:, 1:]
         self._prepared = False
+        if self._backend_shift is not None:
+            self._backend_shift()
 
     def _fallback(
         self, status: RTIStatus, t0: float, tqp: float, iters: int, shift: bool | None

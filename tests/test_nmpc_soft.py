@@ -1,0 +1,226 @@
+"""Engine tests of issue 9: soft constraints without slack variables (the Riccati
+active set and DAQP's slack / row working sets), exact against full QPs and IPOPT."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from nmpc_gym.models import Pendubot
+from nmpc_gym.nmpc import OCP, RTISolver, solve_ocp_ipopt
+from nmpc_gym.nmpc.condensing import CCondenser, NumpyCondenser
+from nmpc_gym.nmpc.qp import DAQPDense, SoftRows
+from nmpc_gym.presets.pendubot import pendubot_ocp
+
+X0_PENDUBOT = np.array([0.1, 0.0, 20.0, -9.0])  # joint speeds beyond (7.8, 5): slacks active
+
+
+def _kernel_or_skip(nx, nu, ng, ng_e):
+    lib, _ = CCondenser.compile(nx, nu, ng, ng_e)
+    if lib is None:
+        pytest.skip("no C compiler")
+    return lib
+
+
+def _random_stages(rng, N, nx, nu, ng, ng_e):
+    nw = nx + nu
+    M = rng.normal(size=(N, nx, nw + 1)) * 0.3
+    M[:, :, :nx] += np.eye(nx)
+    L = rng.normal(size=(N, nw, nw))
+    H = L @ L.transpose(0, 2, 1) + 0.1 * np.eye(nw)
+    g = rng.normal(size=(N, nw))
+    C = rng.normal(size=(N, ng, nw))
+    v = rng.normal(size=(N, ng))
+    He = np.eye(nx) * 2
+    ge, Ce, ve = rng.normal(size=nx), rng.normal(size=(ng_e, nx)), rng.normal(size=ng_e)
+    return M, H, g, C, v, He, ge, Ce, ve
+
+
+def test_penalised_and_fixed_riccati_equal_the_dense_equality_qp():
+    """riccati(penalised, fixed) + forward_mu == the dense condensed QP with the row
+    penalties added and the fixed inputs eliminated; mu is its gradient."""
+    rng = np.random.default_rng(3)
+    N, nx, nu, ng, ng_e, skip = 6, 3, 2, 2, 1, 0
+    blocks = _random_stages(rng, N, nx, nu, ng, ng_e)
+    ref = NumpyCondenser(N, nx, nu, ng, ng_e)(*blocks)
+    F = np.asfortranarray
+    M, H, g, C, v, He, ge, Ce, ve = blocks
+    stage = [F(np.hstack(list(M))), F(np.hstack(list(H))), F(g.T), F(np.hstack(list(C))),
+             F(v.T), F(He), ge.copy(), F(Ce), ve.copy()]  # fmt: skip
+    nU, nr = N * nu, N * ng + ng_e
+    cc = CCondenser(
+        N, nx, nu, ng, ng_e, stage, np.zeros((nU, nU)), np.zeros((nr, nU)), skip,
+        _kernel_or_skip(nx, nu, ng, ng_e),
+    )  # fmt: skip
+    pen = rng.random(nr) < 0.5
+    cc.wr[:] = np.where(pen, rng.uniform(1, 10, nr), 0.0)
+    cc.qr[:] = np.where(pen, rng.normal(size=nr), 0.0)
+    cc.br[:] = rng.normal(size=nr)
+    fixed = rng.random(nU) < 0.3
+    cc.ufix[:] = np.where(fixed, rng.normal(size=nU), np.nan)
+    assert cc.riccati(penalised=True, fixed=True)
+    dx0 = rng.normal(size=nx)
+    dx, du, rows = np.zeros((N + 1) * nx), np.zeros(nU), np.zeros(nr)
+    cc.forward_mu(cc.forward_pointers(dx0, dx, du, rows))
+    # dense: rows r = G zt with zt = (dx0, 1, du); cost 0.5 du'Huu du + (gu + Hux dx0)'du
+    # + sum 0.5 w (r - b)^2 + q (r - b)
+    G = np.hstack([ref["Gx"], ref["gc"][:, None], ref["Gu"]])
+    Gu, c0 = ref["Gu"], G[:, : nx + 1] @ np.concatenate([dx0, [1.0]])
+    w, q, b = cc.wr, cc.qr, cc.br
+    Hd = ref["Huu"] + Gu.T @ (w[:, None] * Gu)
+    fd = ref["gu"] + ref["Hux"] @ dx0 + Gu.T @ (w * (c0 - b) + q)
+    fr = ~fixed
+    du_ref = np.where(fixed, cc.ufix, 0.0)
+    du_ref[fr] = np.linalg.solve(
+        Hd[np.ix_(fr, fr)], -(fd[fr] + Hd[np.ix_(fr, fixed)] @ du_ref[fixed])
+    )
+    np.testing.assert_allclose(du, du_ref, atol=1e-10)
+    np.testing.assert_allclose(rows, G @ np.concatenate([dx0, [1.0], du_ref]), atol=1e-10)
+    grad = Hd @ du_ref + fd
+    np.testing.assert_allclose(cc.mu[fixed], grad[fixed], atol=1e-9)
+    np.testing.assert_allclose(cc.mu[fr], 0.0, atol=1e-9)
+    # without penalties and fixed inputs: the plain unconstrained solution again
+    assert cc.riccati()
+    cc.forward(cc.forward_pointers(dx0, dx, du, rows), True)
+    du_unc = -np.linalg.solve(ref["Huu"], ref["gu"] + ref["Hux"] @ dx0)
+    np.testing.assert_allclose(du, du_unc, atol=1e-10)
+
+
+def _full_slack_qp(H, f, A, lo, hi, soft: SoftRows):
+    """The condensed QP (2.58) with both slack variables of every soft row (reference)."""
+    nU, nr, ns = H.shape[0], A.shape[0], soft.n
+    nv = nU + 2 * ns
+    Hf = np.zeros((nv, nv))
+    Hf[:nU, :nU] = H
+    d = np.arange(nU, nv)
+    Hf[d, d] = np.concatenate([soft.Zl, soft.Zu]) + soft.reg
+    ff = np.concatenate([f, soft.zl, soft.zu])
+    Af = np.zeros((nr, nv))
+    Af[:, :nU] = A
+    Af[soft.rows, nU + np.arange(ns)] = 1.0
+    Af[soft.rows, nU + ns + np.arange(ns)] = -1.0
+    lof = np.concatenate([lo[:nU], np.zeros(2 * ns), lo[nU:]])
+    hif = np.concatenate([hi[:nU], np.full(2 * ns, np.inf), hi[nU:]])
+    out = DAQPDense(screen=False).solve(Hf, ff, Af, lof, hif)
+    return out
+
+
+@pytest.mark.parametrize("kind", ["l2", "l1", "mixed"])
+@pytest.mark.parametrize("seed", range(6))
+def test_daqp_working_sets_equal_the_full_slack_qp(kind, seed):
+    """Slack elimination / slack columns on demand / row screening give the full
+    slack QP's solution, cold and warm (a perturbed second QP), in 1..max_rounds rounds."""
+    rng = np.random.default_rng(seed)
+    nU, nr, ns = 12, 30, 18
+    L = rng.normal(size=(nU, nU))
+    H = L @ L.T + 0.5 * np.eye(nU)
+    A = rng.normal(size=(nr, nU))
+    soft_rows = np.sort(rng.choice(nr, ns, replace=False))
+    one = np.ones(ns)
+    Z = {"l2": 50.0 * one, "l1": 0.0 * one, "mixed": np.where(rng.random(ns) < 0.5, 20.0, 0.0)}[
+        kind
+    ]
+    z = {"l2": 0.0 * one, "l1": 5.0 * one, "mixed": np.where(Z == 0, 3.0, rng.uniform(0, 2, ns))}[
+        kind
+    ]
+    soft = SoftRows(soft_rows, Z, Z * 1.5, z, z * 0.5, reg=1e-6)
+    solver = DAQPDense(soft=soft)
+    for trial in range(2):
+        f = rng.normal(size=nU) * 8
+        lo = np.concatenate([np.full(nU, -3.0), -rng.uniform(0.5, 2, nr)])
+        hi = np.concatenate([np.full(nU, 3.0), rng.uniform(0.5, 2, nr)])
+        lo[nU + rng.choice(nr, 5)] = -np.inf  # one-sided rows
+        ref = _full_slack_qp(H, f, A, lo, hi, soft)
+        out = solver.solve(H, f, A, lo, hi, guess=np.zeros(nU))
+        assert ref.status == out.status == "success", (trial, solver.rounds)
+        np.testing.assert_allclose(out.v, ref.v, atol=1e-6, err_msg=f"trial {trial}")
+        assert 1 <= solver.rounds <= solver.max_rounds
+
+
+def _cartpole_f():
+    x, u = ca.SX.sym("x", 4), ca.SX.sym("u", 1)
+    M, m, l, g = 1.0, 0.1, 0.5, 9.81
+    s, c = ca.sin(x[1]), ca.cos(x[1])
+    den = M + m * s**2
+    ddp = (u[0] - m * s * (l * x[3] ** 2 - g * c)) / den
+    ddphi = (u[0] * c - m * l * x[3] ** 2 * s * c + (M + m) * g * s) / (l * den)
+    return ca.Function("cartpole", [x, u], [ca.vertcat(x[2], x[3], ddp, ddphi)])
+
+
+def cartpole_soft_ocp(N=20, slack="l2", u_max=4.0):
+    """A cart-pole whose reference lies beyond its soft track and speed limits."""
+    w, z = ([1e3, 1e3], [0.0, 0.0]) if slack == "l2" else ([0.0, 0.0], [1e2, 1e2])
+    return OCP(
+        _cartpole_f(), N=N, dt=0.02, W=[10, 10, 1, 1, 0.1], W_e=[10, 10, 1, 1],
+        lbu=[-u_max], ubu=[u_max], idxbx=[0, 2], lbx=[-1.0, -1.5], ubx=[1.0, 1.5],
+        idxsbx=[0, 1], Zl=w, Zu=w, zl=z, zu=z,
+        yref=[1.5, 0, 0, 0, 0], yref_e=[1.5, 0, 0, 0],
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("slack", ["l2", "l1"])
+def test_closed_loop_paths_agree_step_by_step(slack):
+    """Cart-pole against its soft limits, inputs saturating: the RTI steps of the
+    Riccati active set, of the dense DAQP QP with working sets and of condensed OSQP
+    with every slack variable are the same QP solutions (synchronised iterates)."""
+    ocp = cartpole_soft_ocp(slack=slack)
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    a = RTISolver(ocp, condensing="c", codegen=False)
+    b = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=0)
+    c = RTISolver(ocp, qp_solver="osqp_condensed", codegen=False)
+    F = ocp.discrete_dynamics()
+    x = np.zeros(4)
+    paths = []
+    osqp_ok = 0
+    for k in range(60):
+        for s in (b, c):
+            s.init_trajectory(a.X, a.U)
+        ra, rb, rc = a.step(x), b.step(x), c.step(x)
+        assert ra.status == rb.status == "success", k
+        paths.append(a.last_path)
+        np.testing.assert_allclose(ra.u, rb.u, atol=1e-8, err_msg=f"step {k}")
+        np.testing.assert_allclose(ra.sl, rb.sl, atol=1e-8)
+        np.testing.assert_allclose(ra.su, rb.su, atol=1e-8)
+        # OSQP (ADMM) sometimes stops at max_iter on the L1 slacks' tiny curvature
+        osqp_ok += rc.status == "success"
+        if rc.status == "success":
+            np.testing.assert_allclose(ra.u, rc.u, atol=1e-4, err_msg=f"step {k}")
+        x = np.asarray(F(x, ra.u0, np.zeros(0), 0.02)).ravel()
+    assert max(np.max(ra.su), np.max(ra.sl)) > 1e-3  # soft limits active at the end
+    if slack == "l2":
+        assert "riccati_active_set" in paths
+    assert b.last_path == "qp"
+    assert osqp_ok >= 50
+
+
+@pytest.mark.parametrize("riccati_iters", [10, 0])
+@pytest.mark.parametrize("slack", ["l2", "l1"])
+def test_c_kernel_sqp_matches_ipopt_on_every_path(slack, riccati_iters):
+    ocp = pendubot_ocp(slack=slack)
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    ref = solve_ocp_ipopt(ocp, X0_PENDUBOT)
+    assert ref.success and ref.su.max() > 0.1
+    s = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=riccati_iters)
+    res = s.solve(X0_PENDUBOT, tol=1e-11)
+    assert res.status == "success"
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
+    np.testing.assert_allclose(res.x, ref.x, atol=1e-6)
+    np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
+    np.testing.assert_allclose(res.sl, ref.sl, atol=1e-5)
+
+
+def test_cartpole_sqp_with_saturated_inputs_and_soft_limits_matches_ipopt():
+    ocp = cartpole_soft_ocp(N=15, u_max=2.0)
+    x0 = np.array([0.6, 0.1, 1.2, 0.0])
+    ref = solve_ocp_ipopt(ocp, x0)
+    assert ref.success
+    for iters in (10, 0):
+        res = RTISolver(ocp, codegen=False, riccati_iters=iters).solve(x0, tol=1e-11)
+        assert res.status == "success"
+        np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
+        np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
+
+
+def test_pendubot_model_import_is_used():
+    assert Pendubot().nx == 4
