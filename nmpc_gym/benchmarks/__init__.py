@@ -6,7 +6,8 @@ ratio against a baseline measured in the same process:
 * ``rti`` — RTI step times per QP backend (Pendubot OCP (4.1), Crazyflie OCP (5.1)),
   baseline: a converged IPOPT solve of the same OCP;
 * ``envs`` — env steps per second, baseline: Gymnasium's Acrobot-v1;
-* ``rollout`` — reference-policy rollouts (numpy, CasADi, compiled), baseline: SB3 ``predict``.
+* ``rollout`` — reference-policy rollouts (numpy, CasADi, compiled), baseline: SB3 ``predict``;
+* ``filter`` — the safety filter over adversarial proposals, baseline: the raw env.
 
 Importing this package (or ``nmpc-gym --help``) loads none of them.
 """
@@ -20,4 +21,5 @@ BENCHMARKS: dict[str, str] = {
     "rti": "RTI step median/p99 per QP backend and horizon vs a converged IPOPT solve",
     "envs": "env steps per second (gym.make-wrapped) vs Gymnasium's Acrobot-v1",
     "rollout": "reference-policy rollout time (numpy/CasADi/compiled) vs SB3 predict",
+    "filter": "safety filter over adversarial proposals: limit excess, crashes, loop time",
 }
