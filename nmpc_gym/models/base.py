@@ -41,12 +41,15 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._validate import as_finite_float, as_int, as_vector
 
 __all__ = [
     "ERK4_STABILITY_REAL",
+    "MAX_SUBSTEPS",
     "Model",
     "StateLimits",
     "SymbolicParams",
+    "check_param_fields",
     "erk4",
     "is_symbolic",
     "wrap_angle",
@@ -59,6 +62,41 @@ _TWO_PI = 2.0 * math.pi
 #: ``|R(z)| = 1`` with ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``; there ``R(z) = +1``, so
 #: ``z^3 + 4 z^2 + 12 z + 24 = 0`` (``R`` stays above 0.27 on the real axis, never -1).
 ERK4_STABILITY_REAL = 2.785293563405282
+
+#: Largest number of ERK4 sub-steps per interval accepted anywhere: the map is unrolled
+#: into one CasADi graph, so this bounds the build (1000 Crazyflie sub-steps: about 11 s).
+MAX_SUBSTEPS = 1000
+#: Longest interval [s] accepted by :meth:`Model.discretize` and the envs' ``dt``.
+MAX_DT = 10.0
+
+
+#: Range of a parameter that must be positive / may be 0: wide enough for any robot in SI
+#: units, narrow enough that products of a few parameters and states stay finite.
+PARAM_RANGE_POSITIVE = (1e-12, 1e12)
+PARAM_RANGE_NONNEG = (0.0, 1e12)
+
+
+def check_param_fields(
+    obj: Any,
+    positive: Iterable[str] = (),
+    nonneg: Iterable[str] = (),
+    ranges: Mapping[str, tuple[float, float]] | None = None,
+) -> None:
+    """Validate numeric fields of a frozen parameter dataclass (in ``__post_init__``) and
+    store them as Python floats: ``positive`` in :data:`PARAM_RANGE_POSITIVE`, ``nonneg``
+    in :data:`PARAM_RANGE_NONNEG`, ``ranges`` in their own ``(lo, hi)``.
+
+    Raises:
+        TypeError: for a non-number (naming ``Class.field``).
+        ValueError: for a non-finite or out-of-range value (naming it and the range).
+    """
+    where = type(obj).__name__
+    spec = [(n, PARAM_RANGE_POSITIVE) for n in positive]
+    spec += [(n, PARAM_RANGE_NONNEG) for n in nonneg]
+    spec += list((ranges or {}).items())
+    for name, (lo, hi) in spec:
+        v = as_finite_float(name, getattr(obj, name), lo, hi, where=where)
+        object.__setattr__(obj, name, v)
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
@@ -125,8 +163,7 @@ def erk4(
     Returns:
         The state expression at the end of the interval.
     """
-    if int(steps) != steps or steps < 1:
-        raise ValueError(f"erk4: steps must be a positive integer, got {steps!r}")
+    steps = as_int("steps", steps, 1, MAX_SUBSTEPS, where="erk4")
     rhs = f if p is None else (lambda x_, u_: f(x_, u_, p))
     h = dt / steps
     for _ in range(int(steps)):
@@ -225,6 +262,12 @@ class Model(ABC):
     input_names: ClassVar[tuple[str, ...]]
     params_cls: ClassVar[type]
     param_names: ClassVar[tuple[str, ...]] = ()
+    #: Valid range ``(lo, hi)`` of each state component, in state order (``None``: any
+    #: finite value). Not an operational limit (see :attr:`state_limits`) but the box in
+    #: which the model means something and its ERK4 map cannot overflow; states outside
+    #: it are rejected by :meth:`check_state` (env resets, predictors), and an env whose
+    #: plant leaves it ends the episode (``info["state_out_of_range"]``).
+    STATE_RANGE: ClassVar[tuple[tuple[float, float], ...] | None] = None
 
     def __init__(self, params: Any = None, **overrides: Any) -> None:
         self.params = self.make_params(params, **overrides)
@@ -298,6 +341,56 @@ class Model(ABC):
         """Operational state limits from the parameters (none by default)."""
         return StateLimits()
 
+    @property
+    def state_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)``: the valid range of each state component (:attr:`STATE_RANGE`;
+        ``(-inf, inf)`` where none is defined), new arrays of shape ``(nx,)``."""
+        if self.STATE_RANGE is None:
+            return np.full(self.nx, -np.inf), np.full(self.nx, np.inf)
+        r = np.array(self.STATE_RANGE, dtype=np.float64)
+        return r[:, 0].copy(), r[:, 1].copy()
+
+    def in_state_range(self, x: np.ndarray) -> bool:
+        """Whether ``x`` (shape ``(nx,)``) is finite and inside :attr:`state_range`."""
+        lo, hi = self._range_arrays
+        return bool(np.all((x >= lo) & (x <= hi))) and self._extra_state_ok(x)
+
+    @cached_property
+    def _range_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.state_range
+
+    @cached_property
+    def state_valid(self) -> ca.Function:
+        """``(x) -> 1`` if ``x`` is finite and valid (:meth:`in_state_range`), else ``0``
+        (NaN compares false), as a CasADi function: the envs evaluate it in the same call
+        as the step."""
+        x = ca.SX.sym("x", self.nx)
+        lo, hi = self._range_arrays
+        ok = ca.SX(1)
+        for i in range(self.nx):
+            # x - x == 0 is false for inf and NaN: finiteness even without a range
+            ok = ca.logic_and(ok, x[i] - x[i] == 0)
+            if np.isfinite(lo[i]):
+                ok = ca.logic_and(ok, x[i] >= lo[i])
+            if np.isfinite(hi[i]):
+                ok = ca.logic_and(ok, x[i] <= hi[i])
+        extra = self._extra_state_ok_sx(x)
+        if extra is not None:
+            ok = ca.logic_and(ok, extra)
+        return ca.Function(f"valid_{self.name}", [x], [ok], ["x"], ["valid"])
+
+    def _extra_state_ok_sx(self, x: ca.SX) -> ca.SX | None:
+        """:meth:`_extra_state_ok` as an SX expression (``None``: no extra condition)."""
+        return None
+
+    def _extra_state_ok(self, x: np.ndarray) -> bool:
+        """Model-specific validity beyond the box (e.g. a quaternion's norm)."""
+        return True
+
+    def _extra_state_error(self, x: np.ndarray) -> str:
+        """Why :meth:`_extra_state_ok` fails (a message), for :meth:`check_state`."""
+        return "invalid state"
+
     @abstractmethod
     def equilibrium(self) -> tuple[np.ndarray, np.ndarray]:
         """The robot's default operating point ``(x_eq, u_eq)``, an equilibrium of ``f``.
@@ -314,10 +407,9 @@ class Model(ABC):
         Thesis sec. 2.2.1: one ERK4 integration per shooting interval. Cached per
         ``(dt, steps)``.
         """
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"{self.name}.discretize: dt must be positive and finite, got {dt}")
-        key = (dt, int(steps))
+        dt = as_finite_float("dt", dt, 0.0, MAX_DT, lo_open=True, where=f"{self.name}.discretize")
+        steps = as_int("steps", steps, 1, MAX_SUBSTEPS, where=f"{self.name}.discretize")
+        key = (dt, steps)
         if key not in self._F_cache:
             xn = erk4(self.f, self.x, self.u, dt, steps)
             self._F_cache[key] = ca.Function(
@@ -407,11 +499,11 @@ class Model(ABC):
 
         Cached per robot class, ``zeros`` and ``(dt, steps)``.
         """
-        dt = float(dt)
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"{self.name}.discretize_p: dt must be positive and finite, got {dt}")
+        where = f"{self.name}.discretize_p"
+        dt = as_finite_float("dt", dt, 0.0, MAX_DT, lo_open=True, where=where)
+        steps = as_int("steps", steps, 1, MAX_SUBSTEPS, where=where)
         par = self._parametric(zeros)
-        key = (dt, int(steps))
+        key = (dt, steps)
         if key not in par.F:
             xn = _cse(erk4(par.f_p, par.x, par.u, dt, steps, p=par.p))
             par.F[key] = ca.Function(
@@ -460,26 +552,32 @@ class Model(ABC):
         """Evaluate ``f`` at one point (numpy in, numpy out; not for hot loops)."""
         return np.array(self.f(self.check_state(x), self.check_input(u))).ravel()
 
-    def check_state(self, x: Any, what: str = "state") -> np.ndarray:
-        """Return ``x`` as a float array of shape ``(nx,)`` or raise ``ValueError``."""
-        return _check_vector(x, self.nx, f"{self.name} {what}")
+    def check_state(self, x: Any, what: str = "state", *, in_range: bool = True) -> np.ndarray:
+        """Return ``x`` as a new float array of shape ``(nx,)``.
+
+        Args:
+            x: the state.
+            what: its name in error messages.
+            in_range: also require :attr:`state_range` (and model-specific validity such
+                as a quaternion's norm).
+
+        Raises:
+            TypeError: for a non-numeric ``x`` (a string, a mapping, ``None``).
+            ValueError: for a wrong shape, non-finite entries or, with ``in_range``, a
+                component outside :attr:`state_range` (naming it and the range).
+        """
+        if in_range:
+            lo, hi = self._range_arrays
+            arr = as_vector(what, x, self.nx, lo, hi, where=self.name, labels=self.state_names)
+            if not self._extra_state_ok(arr):
+                raise ValueError(f"{self.name}: {what}: {self._extra_state_error(arr)}")
+            return arr
+        return as_vector(what, x, self.nx, where=self.name)
 
     def check_input(self, u: Any, what: str = "input") -> np.ndarray:
-        """Return ``u`` as a float array of shape ``(nu,)`` or raise ``ValueError``."""
-        return _check_vector(u, self.nu, f"{self.name} {what}")
+        """Return ``u`` as a new float array of shape ``(nu,)``; ``TypeError`` for a
+        non-numeric ``u``, ``ValueError`` for a wrong shape or non-finite entries."""
+        return as_vector(what, u, self.nu, where=self.name)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.params!r})"
-
-
-def _check_vector(v: Any, n: int, what: str) -> np.ndarray:
-    try:
-        arr = np.asarray(v, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what}: expected {n} numbers, got {v!r}") from exc
-    if arr.size != n or (arr.ndim > 1 and arr.squeeze().ndim > 1):
-        raise ValueError(f"{what}: expected shape ({n},), got shape {arr.shape}")
-    arr = arr.reshape(n)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what}: must be finite, got {arr.tolist()}")
-    return arr

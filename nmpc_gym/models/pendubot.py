@@ -17,7 +17,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model, StateLimits, is_symbolic, wrap_angle
+from nmpc_gym._validate import as_vector
+from nmpc_gym.models.base import Model, StateLimits, check_param_fields, is_symbolic, wrap_angle
 
 __all__ = ["Pendubot", "PendubotObservation", "PendubotParams"]
 
@@ -67,25 +68,13 @@ class PendubotParams:
     dq_max: tuple[float, float] = (7.8, 5.0)
 
     def __post_init__(self) -> None:
-        try:
-            dq = tuple(float(v) for v in self.dq_max)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"PendubotParams.dq_max must be two positive numbers, got {self.dq_max!r}"
-            ) from exc
-        if len(dq) != 2 or not all(np.isfinite(v) and v > 0 for v in dq):
-            raise ValueError(
-                f"PendubotParams.dq_max must be two positive finite numbers, got {self.dq_max!r}"
-            )
-        object.__setattr__(self, "dq_max", dq)
-        for name in ("m1", "l1", "m2", "l2", "g", "u_max", "fc_eps"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"PendubotParams.{name} must be positive and finite, got {v}")
-        for name in ("a1", "J1", "a2", "J2", "Jm", "b1", "b2", "fc1", "fc2"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"PendubotParams.{name} must be >= 0 and finite, got {v}")
+        dq = as_vector("dq_max", self.dq_max, 2, 1e-12, 1e12, where="PendubotParams")
+        object.__setattr__(self, "dq_max", (float(dq[0]), float(dq[1])))
+        check_param_fields(
+            self,
+            positive=("m1", "l1", "m2", "l2", "g", "u_max", "fc_eps"),
+            nonneg=("a1", "J1", "a2", "J2", "Jm", "b1", "b2", "fc1", "fc2"),
+        )
 
 
 class Pendubot(Model):
@@ -109,6 +98,9 @@ class Pendubot(Model):
     input_names = ("u [N m]",)
     params_cls = PendubotParams
     params: PendubotParams
+    #: Valid state range: angles within 1e6 rad (wound up), velocities within 200 rad/s
+    #: (25x the chapter-4 limit; ERK4 at the thesis' 2 ms step stays accurate there).
+    STATE_RANGE = ((-1e6, 1e6), (-1e6, 1e6), (-200.0, 200.0), (-200.0, 200.0))
 
     #: Fields of :class:`PendubotParams` in the parameter vector ``p`` (the dynamics);
     #: ``l2`` (rendering), ``u_max`` and ``dq_max`` (limits) are not.

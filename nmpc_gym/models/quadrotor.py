@@ -30,7 +30,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
-from nmpc_gym.models.base import ERK4_STABILITY_REAL, Model, StateLimits
+from nmpc_gym.models.base import ERK4_STABILITY_REAL, Model, StateLimits, check_param_fields
 
 __all__ = [
     "Crazyflie",
@@ -226,9 +226,11 @@ class CrazyflieParams:
     quat_gain: float = 1.0
 
     def __post_init__(self) -> None:
-        _check_positive(self, ("m", "l", "Jxx", "Jyy", "Jzz", "C_D", "C_T", "g", "omega_max"))
-        if not np.isfinite(self.quat_gain) or self.quat_gain < 0:
-            raise ValueError(f"CrazyflieParams.quat_gain must be >= 0, got {self.quat_gain}")
+        check_param_fields(
+            self,
+            positive=("m", "l", "Jxx", "Jyy", "Jzz", "C_D", "C_T", "g", "omega_max"),
+            ranges={"quat_gain": (0.0, 1e6)},
+        )
 
 
 class Crazyflie(Quadrotor):
@@ -254,6 +256,12 @@ class Crazyflie(Quadrotor):
     input_names = ("Omega1 [krpm]", "Omega2 [krpm]", "Omega3 [krpm]", "Omega4 [krpm]")
     params_cls = CrazyflieParams
     params: CrazyflieParams
+    #: Valid state range: positions within 1000 km, quaternion entries within 2 (and its
+    #: norm in [0.5, 2], see :meth:`check_state`), body velocities within 1 km/s, body
+    #: rates within 200 rad/s (ERK4 at 5 ms stays stable on the rotation modes there).
+    STATE_RANGE = (
+        ((-1e6, 1e6),) * 3 + ((-2.0, 2.0),) * 4 + ((-1e3, 1e3),) * 3 + ((-200.0, 200.0),) * 3
+    )
     #: Fields of :class:`CrazyflieParams` in the parameter vector ``p`` (all but the
     #: actuator limit ``omega_max``).
     param_names = ("m", "l", "Jxx", "Jyy", "Jzz", "C_D", "C_T", "g", "quat_gain")
@@ -287,6 +295,20 @@ class Crazyflie(Quadrotor):
         """``S(q / |q|)^T`` of eq. (3.12): for a unit quaternion the ``S^T`` of (3.17)."""
         q = x[3:7]
         return rotation_matrix_quat(q / ca.norm_2(q)).T
+
+    def _extra_state_ok(self, x: np.ndarray) -> bool:
+        n2 = float(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+        return 0.25 <= n2 <= 4.0
+
+    def _extra_state_ok_sx(self, x: ca.SX) -> ca.SX:
+        n2 = ca.sumsqr(x[3:7])
+        return ca.logic_and(n2 >= 0.25, n2 <= 4.0)
+
+    def _extra_state_error(self, x: np.ndarray) -> str:
+        return (
+            f"the quaternion (entries 3..6) must have a norm in [0.5, 2] (the model "
+            f"renormalises it), got {float(np.linalg.norm(x[3:7])):.6g}"
+        )
 
     def max_stable_step(self, params: Any = None) -> float:
         """Largest ERK4 step [s] stable for the quaternion norm correction.
@@ -355,10 +377,13 @@ class MikroKopterParams:
     omega_max: float = 0.09
 
     def __post_init__(self) -> None:
-        _check_positive(
+        check_param_fields(
             self,
-            ("m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g", "tau_max", "omega_max"),
-        )
+            positive=(
+                "m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g", "tau_max",
+                "omega_max",
+            ),
+        )  # fmt: skip
 
 
 class MikroKopter(Quadrotor):
@@ -380,6 +405,16 @@ class MikroKopter(Quadrotor):
     input_names = ("tau1 [N m]", "tau2 [N m]", "tau3 [N m]", "tau4 [N m]")
     params_cls = MikroKopterParams
     params: MikroKopterParams
+    #: Valid state range: positions within 1000 km, roll and yaw within 1e6 rad, pitch
+    #: within 1.55 rad (the Z-Y-X angles are singular at 90 deg), body velocities within
+    #: 1 km/s, rates within 200 rad/s, rotor speeds within 1 kHz (11x the bound).
+    STATE_RANGE = (
+        ((-1e6, 1e6),) * 3
+        + ((-1e6, 1e6), (-1.55, 1.55), (-1e6, 1e6))
+        + ((-1e3, 1e3),) * 3
+        + ((-200.0, 200.0),) * 3
+        + ((-1.0, 1.0),) * 4
+    )
     #: Fields of :class:`MikroKopterParams` in the parameter vector ``p`` (all but the
     #: limits ``tau_max`` and ``omega_max``).
     param_names = ("m", "l", "Jxx", "Jyy", "Jzz", "C_T", "C_D", "J_m", "D", "g")
@@ -478,10 +513,3 @@ class MikroKopter(Quadrotor):
         om = p.omega_max if omega is None else omega
         lam = max(abs(v) for v in self.rotor_eigenvalues(om, p).tolist())
         return ERK4_STABILITY_REAL / lam
-
-
-def _check_positive(obj: object, names: tuple[str, ...]) -> None:
-    for name in names:
-        v = getattr(obj, name)
-        if not np.isfinite(v) or v <= 0:
-            raise ValueError(f"{type(obj).__name__}.{name} must be positive and finite, got {v}")
