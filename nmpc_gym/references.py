@@ -7,7 +7,8 @@ need them:
 * :func:`position_reference` - the one normaliser of a position reference: a point
   ``(3,)``, a callable ``t -> (3,)`` (e.g. a :class:`~nmpc_gym.control.Trajectory` or a
   :class:`Helix`) or samples ``(T, 3)`` spaced ``dt``, made a :class:`PositionReference`
-  ``t -> (3,)`` (validated once, at ``t = 0``);
+  ``t -> (3,)``; a callable is validated at every evaluation (a finite ``(3,)``
+  position within :data:`MAX_POSITION`), points and samples once;
 * :class:`Helix` - the helix of thesis sec. 5.5.5, its parameters stated once. The
   sampled version for controllers and files is :func:`nmpc_gym.control.helix`.
 
@@ -25,7 +26,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Helix", "PositionReference", "helix_reference", "position_reference"]
+from nmpc_gym._validate import as_finite_float, as_vector
+
+__all__ = ["MAX_POSITION", "Helix", "PositionReference", "helix_reference", "position_reference"]
+
+#: Largest |coordinate| of a position reference [m]: far beyond any arena, small enough
+#: that distances and their squares stay finite.
+MAX_POSITION = 1e6
 
 
 @dataclass(frozen=True)
@@ -141,24 +148,25 @@ class PositionReference:
         A fixed point returns the same read-only array every time (no copy).
 
         Raises:
-            ValueError: if a wrapped callable returns something else than a ``(3,)`` position.
+            TypeError: if ``t`` is not a real number.
+            ValueError: if ``t`` is not finite, or a wrapped callable returns something else
+                than a finite ``(3,)`` position within :data:`MAX_POSITION` at ``t``.
         """
         if self.point is not None:
             return self.point
+        if not (type(t) is float and -1e300 < t < 1e300):  # fast path: finite floats
+            t = as_finite_float("t", t, where=self._what)
         if self.samples is not None:
             s = self.samples
-            assert self.dt is not None
-            k = t / self.dt
+            k = t / self.dt  # type: ignore[operator]
             i = int(k)
             if i >= len(s) - 1:
                 return s[-1]
             a = k - i
             return s[i] if a == 0.0 else (1.0 - a) * s[i] + a * s[i + 1]
-        assert self.function is not None
-        r = np.asarray(self.function(t), dtype=np.float64)
-        if r.shape != (3,):
-            raise ValueError(f"{self._what}({t:.4g}) must return shape (3,), got {r.shape}")
-        return r
+        if self.function is None:  # pragma: no cover - the constructor sets one of the three
+            raise ValueError(f"{self._what}: empty PositionReference")
+        return _finite_point(self.function(t), f"{self._what}({t:.6g})", copy=False)
 
     def __repr__(self) -> str:
         if self.point is not None:
@@ -168,14 +176,25 @@ class PositionReference:
         return f"PositionReference(function={self.function!r})"
 
 
-def _finite_point(p: Any, what: str) -> np.ndarray:
-    try:
-        arr = np.array(p, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{what} must be a finite (3,) position, got {p!r}") from exc
-    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{what} must be a finite (3,) position, got {p!r}")
-    arr.setflags(write=False)
+def _finite_point(p: Any, what: str, copy: bool = True) -> np.ndarray:
+    """``p`` as a finite ``(3,)`` float array within :data:`MAX_POSITION` (read-only if
+    ``copy``); ``ValueError`` naming ``what`` otherwise (``TypeError`` for non-numbers)."""
+    if type(p) is np.ndarray and p.shape == (3,) and p.dtype == np.float64:
+        arr = p.copy() if copy else p  # fast path: what Trajectory / Helix return
+        if not (-MAX_POSITION <= arr[0] <= MAX_POSITION and -MAX_POSITION <= arr[1] <= MAX_POSITION
+                and -MAX_POSITION <= arr[2] <= MAX_POSITION):  # fmt: skip
+            arr = as_vector(what, arr, 3, -MAX_POSITION, MAX_POSITION, labels=("x", "y", "z"))
+    else:
+        arr = as_vector(what, p, 3, -MAX_POSITION, MAX_POSITION, labels=("x", "y", "z"))
+        arr = arr if arr.ndim == 1 and np.ndim(p) == 1 else _exact_shape(arr, p, what)
+    if copy:
+        arr.setflags(write=False)
+    return arr
+
+
+def _exact_shape(arr: np.ndarray, p: Any, what: str) -> np.ndarray:
+    if np.shape(p) != (3,):
+        raise ValueError(f"{what} must be a (3,) position, got shape {np.shape(p)}")
     return arr
 
 
@@ -202,20 +221,21 @@ def position_reference(
     if callable(reference):
         _finite_point(reference(0.0), f"{what}(0.0)")
         return PositionReference(function=reference, what=what)
+    expected = f"{what} must be a (3,) point, a (T, 3) array or a callable t -> (3,)"
+    if reference is None or isinstance(reference, str | bytes | dict):
+        raise TypeError(f"{expected}, got {reference!r}")
     try:
         arr = np.array(reference, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(
-            f"{what} must be a (3,) point, a (T, 3) array or a callable t -> (3,), "
-            f"got {reference!r}"
-        ) from exc
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise ValueError(f"{expected}, got {reference!r}") from exc
     if arr.shape == (3,):
         return PositionReference(point=_finite_point(arr, what), what=what)
     if arr.ndim == 2 and arr.shape[1] == 3 and arr.shape[0] >= 1:
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{what}: samples must be finite")
-        if dt is None or not math.isfinite(dt) or dt <= 0:
-            raise ValueError(f"{what}: samples need a positive spacing dt, got {dt!r}")
+        if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > MAX_POSITION):
+            raise ValueError(f"{what}: samples must be finite and within +-{MAX_POSITION:g} m")
+        if dt is None:
+            raise ValueError(f"{what}: samples need a positive spacing dt, got None")
+        dt = as_finite_float("dt", dt, 0.0, 1e6, lo_open=True, where=f"{what} samples")
         arr.setflags(write=False)
         return PositionReference(samples=arr, dt=float(dt), what=what)
     raise ValueError(

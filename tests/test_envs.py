@@ -136,9 +136,17 @@ def test_bad_actions_raise(env_id, bad):
     nu = env.unwrapped.model.nu
     if isinstance(bad, float):
         bad = np.full(nu, bad)
-    with pytest.raises(ValueError, match=NAMES[env_id]) as exc:
+    # a wrong type is a TypeError, a wrong value (shape, NaN) a ValueError
+    kind = TypeError if bad is None or isinstance(bad, str | dict) else ValueError
+    with pytest.raises(kind, match=NAMES[env_id]) as exc:
         env.step(bad)
     assert f"({nu},)" in str(exc.value)
+    assert "action" in str(exc.value)
+    # the rejected step changed nothing: the env still steps
+    x = env.unwrapped.state
+    env.step(np.asarray(env.unwrapped.model.u_max * 0.5, dtype=np.float32))
+    assert np.all(np.isfinite(env.unwrapped.state)) and env.unwrapped.time > 0
+    assert not np.array_equal(env.unwrapped.state, x) or nu == 4
 
 
 @pytest.mark.parametrize("env_id", QUAD_IDS)
@@ -158,13 +166,17 @@ def test_accepted_action_forms():
         assert info["applied_action"].shape == (1,)
 
 
+_TAU32 = float(np.float32(0.1285))
+
+
 @pytest.mark.parametrize(
     ("env_id", "action", "applied"),
     [
         ("nmpc_gym/Pendubot-v0", [1.0], [0.4]),
         ("nmpc_gym/Pendubot-v0", [-2.0], [-0.4]),
         ("nmpc_gym/Crazyflie-v0", [30.0, -1.0, 10.0, 22.0], [22.0, 0.0, 10.0, 22.0]),
-        ("nmpc_gym/MikroKopter-v0", [0.2, -0.2, 0.05, 0.1285], [0.1285, -0.1285, 0.05, 0.1285]),
+        # float32(0.1285) = 0.12849999964 < 0.1285: the declared space's bound is the saturation
+        ("nmpc_gym/MikroKopter-v0", [0.2, -0.2, 0.05, 0.1285], [_TAU32, -_TAU32, 0.05, _TAU32]),
     ],
 )
 def test_saturation_is_applied_and_reported(env_id, action, applied):
@@ -206,10 +218,13 @@ def test_reset_state_option_validated(env_id):
 
 
 def test_mikrokopter_reset_rejects_rotor_speeds_unstable_for_erk4():
-    env = gym.make("nmpc_gym/MikroKopter-v0")
+    env = gym.make("nmpc_gym/MikroKopter-v0", substeps=1)
     x = env.unwrapped.model.hover((0.0, 0.0, 1.0))[0]
-    x[12] = 5.0  # kHz: rotor eigenvalue ~ -1250 /s, beyond ERK4's limit at 5 ms
+    x[12] = 0.9  # kHz: rotor eigenvalue ~ -231 /s, beyond ERK4's limit at 15 ms
     with pytest.raises(ValueError, match="unstable"):
+        env.reset(options={"state": x})
+    x[12] = 5.0  # outside the model's valid range (1 kHz) whatever the step
+    with pytest.raises(ValueError, match=r"Omega1 \[kHz\] = 5 is outside its valid range"):
         env.reset(options={"state": x})
 
 

@@ -20,6 +20,17 @@ offers the conventions every env of the package shares:
 * seeded measurement noise on the observation (``obs_noise_std``) and seeded
   domain randomisation of the plant (``randomize``), both off by default.
 
+Reliability (README "Guarantees"): every argument and option is validated before any
+state changes (``TypeError`` for a wrong type, ``ValueError`` naming the argument and its
+range), so a rejected call leaves the env usable. States are validated against the
+model's :attr:`~nmpc_gym.models.Model.state_range`; if a step ever produces a state that
+is non-finite or outside that range, the env keeps the last valid state, terminates the
+episode, sets ``info["nonfinite_state"]`` / ``info["state_out_of_range"]`` and warns
+(``gym.logger.warn``): observations and rewards are always finite. Actions are saturated
+at bounds that lie inside both the model's limits and the float32 ``action_space``
+(float32 rounding of a limit such as 0.1285 N m never lets the applied float64 action
+leave the declared space).
+
 The step is written for speed (it is the inner loop of RL training): actions are
 checked and saturated on Python floats, the whole control period is one CasADi
 call into preallocated buffers, and no numpy reductions run on the hot path.
@@ -38,12 +49,18 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
-from nmpc_gym.models.base import Model
+from nmpc_gym._validate import as_finite_float, as_int, as_mapping, as_vector
+from nmpc_gym.models.base import MAX_DT, MAX_SUBSTEPS, Model
 from nmpc_gym.protocols import ObservationMap
 
 __all__ = ["ModelEnv"]
 
 _isfinite = math.isfinite
+
+#: Largest measurement-noise standard deviation accepted (state units).
+MAX_OBS_NOISE = 1e6
+#: Largest relative standard deviation of domain randomisation.
+MAX_RANDOMIZE = 10.0
 
 
 class ModelEnv(gym.Env, ABC):
@@ -86,46 +103,58 @@ class ModelEnv(gym.Env, ABC):
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
     ) -> None:
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"{type(self).__name__}: dt must be positive, got {dt}")
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(
-                f"{type(self).__name__}: substeps must be a positive integer, got {substeps}"
+        where = type(self).__name__
+        dt = as_finite_float("dt", dt, 0.0, MAX_DT, lo_open=True, where=where)
+        substeps = as_int("substeps", substeps, 1, MAX_SUBSTEPS, where=where)
+        modes = self.metadata["render_modes"]
+        if render_mode is not None and not isinstance(render_mode, str):
+            raise TypeError(
+                f"{where}: render_mode must be one of {modes} or None, got {render_mode!r}"
             )
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+        if render_mode is not None and render_mode not in modes:
             raise ValueError(
-                f"{type(self).__name__}: render_mode must be one of "
-                f"{self.metadata['render_modes']} or None, got {render_mode!r}"
+                f"{where}: render_mode must be one of {modes} or None, got {render_mode!r}"
             )
-        self.model = model
-        self.dt = float(dt)
-        self.substeps = int(substeps)
-        self.render_mode = render_mode
-        self._plant_params_nominal = plant_params if plant_params is not None else model.params
-        if randomize:
-            names = {f.name for f in dataclasses.fields(model.params)}
-            unknown = sorted(set(randomize) - names)
-            if unknown:
+        # a mapping (JSON) or a dataclass of the robot's parameters, validated by the model
+        plant_params = model.params if plant_params is None else model.make_params(plant_params)
+        randomize = as_mapping("randomize", randomize, where=where)
+        fields = {f.name: getattr(model.params, f.name) for f in dataclasses.fields(model.params)}
+        unknown = sorted(set(randomize) - set(fields))
+        if unknown:
+            raise ValueError(
+                f"{where}: randomize: cannot randomize unknown parameter(s) {unknown}; "
+                f"known: {sorted(k for k, v in fields.items() if isinstance(v, float | int))}"
+            )
+        for name in list(randomize):
+            if not isinstance(fields[name], float | int) or isinstance(fields[name], bool):
                 raise ValueError(
-                    f"{type(self).__name__}: cannot randomize unknown parameter(s) {unknown}"
+                    f"{where}: randomize[{name!r}]: only scalar numeric parameters can be "
+                    f"randomized, {name} is {fields[name]!r}"
                 )
-            for name, rel in randomize.items():
-                if not np.isfinite(rel) or rel < 0:
-                    raise ValueError(
-                        f"{type(self).__name__}: randomize[{name!r}] must be a finite "
-                        f"std >= 0, got {rel}"
-                    )
-        self._randomize = dict(randomize or {})
-        noise = np.broadcast_to(np.asarray(obs_noise_std, dtype=float), (model.nx,)).copy()
-        if np.any(noise < 0) or not np.all(np.isfinite(noise)):
-            raise ValueError(f"{type(self).__name__}: obs_noise_std must be finite and >= 0")
+            randomize[name] = as_finite_float(
+                f"randomize[{name!r}]", randomize[name], 0.0, MAX_RANDOMIZE, where=where
+            )
+        noise = as_vector(
+            "obs_noise_std", obs_noise_std, model.nx, 0.0, MAX_OBS_NOISE, broadcast=True,
+            where=where,
+        )  # fmt: skip
+        self.model = model
+        self.dt = dt
+        self.substeps = substeps
+        self.render_mode = render_mode
+        self._plant_params_nominal = plant_params
+        self._randomize = randomize
         self._obs_noise = noise
         self._noisy = bool(np.any(noise > 0))
         self._sim: BufferedFunction | None = None
         self._plant: Model | None = None
         self._build_plant(self._plant_params_nominal)
-        self._u_lo = model.u_min.astype(np.float64)
-        self._u_hi = model.u_max.astype(np.float64)
+        # Saturation bounds inside both the model's limits and their float32 images (the
+        # action_space): float32(0.1285) = 0.12849999964 < 0.1285 is the MikroKopter's
+        # bound, float32(0.4) = 0.40000000596 > 0.4 leaves the Pendubot's at 0.4.
+        lo64, hi64 = model.u_min.astype(np.float64), model.u_max.astype(np.float64)
+        self._u_lo = np.maximum(lo64, lo64.astype(np.float32).astype(np.float64))
+        self._u_hi = np.minimum(hi64, hi64.astype(np.float32).astype(np.float64))
         self._u_lo_list = self._u_lo.tolist()
         self._u_hi_list = self._u_hi.tolist()
         self._u_shape = (model.nu,)
@@ -133,6 +162,8 @@ class ModelEnv(gym.Env, ABC):
         self._t = 0.0
         self._renderer: Any = None
         self._last_u = np.zeros(model.nu)
+        self._nonfinite = False
+        self._out_of_range = False
 
     # ---------------------------------------------------------------- plant handling
     def _build_plant(self, params: Any) -> None:
@@ -163,18 +194,19 @@ class ModelEnv(gym.Env, ABC):
         self._sim = sim
         self._sim_x, self._sim_u, self._sim_p = sim.args
         self._sim_out = sim.res[0]
+        #: 1.0 if the next state is finite and inside the model's state range
+        self._sim_valid = sim.res[1]
         #: values of :meth:`_step_outputs` at the state of the last simulator call
-        self._step_extra = sim.res[1:]
+        self._step_extra = sim.res[2:]
 
     def _make_simulator(self, zeros: list[str]) -> BufferedFunction:
         """``(x, u, p) -> (x_next, *g(x_next))``: one control period of ERK4 with
         ``substeps`` sub-steps of the parametric dynamics, plus the :meth:`_step_outputs`
-        (``zeros``: parameters built as 0, see :meth:`Model.discretize_p`)."""
-        extra = self._step_outputs()
+        (``zeros``: parameters built as 0, see :meth:`Model.discretize_p`); the first
+        extra output is the model's :attr:`~nmpc_gym.models.Model.state_valid`."""
+        extra = [self.model.state_valid, *self._step_outputs()]
         if self.model.has_parametric_form:
             F = self.model.discretize_p(self.dt, self.substeps, zeros)
-            if not extra:
-                return BufferedFunction(F)
             x, u, p = (ca.SX.sym(n, F.size1_in(i)) for i, n in enumerate(("x", "u", "p")))
             xn = F(x, u, p)
         else:  # the plant's own map, with an empty p
@@ -237,25 +269,32 @@ class ModelEnv(gym.Env, ABC):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        super().reset(seed=seed)
-        options = dict(options or {})
-        self._randomize_plant()
+        # validate everything first: a rejected reset leaves the env as it was
+        where = f"{type(self).__name__}.reset"
+        if seed is not None:
+            seed = as_int("seed", seed, 0, 2**63 - 1, where=where)
+        options = as_mapping("options", options, where=where)
+        x_given = None
         if "state" in options:
-            x0 = self.model.check_state(
-                options.pop("state"), what=f"{type(self).__name__}.reset state"
-            )
-        else:
-            x0 = self._sample_initial_state(options)
+            x_given = self.model.check_state(options.pop("state"), what="reset state")
+            self._check_initial_state(x_given)
+        checked = self._check_reset_options(options)
+        # ---- mutation from here on
+        super().reset(seed=seed)
+        self._randomize_plant()
+        x0 = x_given if x_given is not None else self._sample_initial_state({})
         self._x = np.array(x0, dtype=np.float64)
         self._t = 0.0
         self._last_u = np.zeros(self.model.nu)
-        self._on_reset(options)
+        self._nonfinite = self._out_of_range = False
+        self._on_reset(checked)
         if self.render_mode == "human":
             self.render()
         return self._get_obs(), self._info(False, self._last_u.copy())
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         vals = self._check_action(action)
+        self._pre_step(self._t + self.dt)  # may reject (e.g. a reference gone NaN)
         # Actuator saturation on Python floats (nu <= 4: faster than numpy ufuncs).
         applied = [
             lo if v < lo else (hi if v > hi else v)
@@ -266,15 +305,34 @@ class ModelEnv(gym.Env, ABC):
         self._sim_x[:] = x_prev
         self._sim_u[:] = applied
         self._sim.eval()
-        x = self._sim_out.copy()
+        if self._sim_valid[0] != 1.0:
+            # non-finite or outside the model's range: keep the last valid state, end
+            self._invalid_step(x_prev)
+            x = x_prev.copy()
+        else:
+            x = self._sim_out.copy()
         self._x = x
         self._t += self.dt
         u = np.array(applied)
         self._last_u = u
         reward, terminated = self._reward_and_done(x_prev, u, x)
+        if self._nonfinite or self._out_of_range:
+            terminated = True
         if self.render_mode == "human":
             self.render()
         return self._get_obs(), float(reward), bool(terminated), False, self._info(saturated, u)
+
+    def _invalid_step(self, x_prev: np.ndarray) -> None:
+        """Record (flags, warning) that the last simulator call left the valid states."""
+        x_bad = self._sim_out
+        self._nonfinite = not bool(np.all(np.isfinite(x_bad)))
+        self._out_of_range = not self._nonfinite
+        what = "a non-finite state" if self._nonfinite else "a state outside model.state_range"
+        gym.logger.warn(
+            f"{type(self).__name__}.step: the integration produced {what} at t = "
+            f"{self._t + self.dt:.6g} s; the episode is terminated and the last valid state "
+            f"kept (info['nonfinite_state'] / info['state_out_of_range'])"
+        )
 
     def _integrate(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """One control period of the plant from ``x`` under constant ``u`` (no saturation)."""
@@ -284,7 +342,12 @@ class ModelEnv(gym.Env, ABC):
         return self._sim_out.copy()
 
     def _check_action(self, action: Any) -> list[float]:
-        """Validate an action; return it as a list of ``nu`` finite Python floats."""
+        """Validate an action; return it as a list of ``nu`` finite Python floats.
+
+        Raises:
+            TypeError: for a non-numeric action (string, mapping, ``None``, objects).
+            ValueError: for a wrong shape or non-finite entries.
+        """
         if (
             type(action) is np.ndarray
             and action.shape == self._u_shape
@@ -305,14 +368,18 @@ class ModelEnv(gym.Env, ABC):
         name = type(self).__name__
         nu = self.model.nu
         expected = f"a numeric array of shape ({nu},)"
-        if isinstance(action, (str, bytes)):
-            raise ValueError(f"{name}.step: expected {expected}, got {action!r}")
+        if action is None or isinstance(action, (str, bytes, Mapping)):
+            raise TypeError(f"{name}.step: action must be {expected}, got {action!r}")
         try:
             u = np.asarray(action)
         except Exception as exc:  # ragged sequences and the like
-            raise ValueError(f"{name}.step: expected {expected}, got {action!r}") from exc
-        if u.dtype.kind not in "biuf":
-            raise ValueError(f"{name}.step: expected {expected}, got {action!r} (dtype {u.dtype})")
+            raise ValueError(f"{name}.step: action must be {expected}, got {action!r}") from exc
+        if u.dtype.kind == "O":  # e.g. Python ints beyond float range
+            u = as_vector("action", u, nu, allow_inf=True, where=f"{name}.step")
+        elif u.dtype.kind not in "biuf":
+            raise TypeError(
+                f"{name}.step: action must be {expected}, got {action!r} (dtype {u.dtype})"
+            )
         # Accept singleton axes around the nu entries ((1, nu), (nu, 1), scalar for nu = 1).
         core = tuple(d for d in u.shape if d != 1)
         if not (core == (nu,) or (nu == 1 and core == ())):
@@ -330,6 +397,8 @@ class ModelEnv(gym.Env, ABC):
             "time": self._t,
             "applied_action": applied,
             "action_saturated": saturated,
+            "nonfinite_state": self._nonfinite,
+            "state_out_of_range": self._out_of_range,
         }
         info.update(self._extra_info())
         return info
@@ -363,8 +432,28 @@ class ModelEnv(gym.Env, ABC):
     def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         """The raw initial state when ``reset`` gets no ``options["state"]``."""
 
+    def _check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+        """Validate the ``reset`` options other than ``"state"`` *before* anything changes
+        (raise ``ValueError`` / ``TypeError``); return what :meth:`_on_reset` applies.
+        Default: no other option is known."""
+        if options:
+            raise ValueError(
+                f"{type(self).__name__}.reset: unknown option(s) {sorted(options)}; "
+                "known: ['state']"
+            )
+        return {}
+
+    def _pre_step(self, t_next: float) -> None:
+        """Hook run by :meth:`step` after the action is validated and before anything
+        changes: evaluate and validate what the step needs at ``t_next`` (raise to
+        reject the step with the env unchanged)."""
+
+    def _check_initial_state(self, x: np.ndarray) -> None:
+        """Model-specific checks of a given reset state (hook; raise ``ValueError``)."""
+
     def _on_reset(self, options: dict[str, Any]) -> None:
-        """Hook for scenario state (references, obstacles) after the state is set."""
+        """Hook for scenario state (references, obstacles) after the state is set;
+        ``options``: what :meth:`_check_reset_options` returned."""
 
     @abstractmethod
     def _get_obs(self) -> np.ndarray:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from nmpc_gym._validate import as_finite_float
 from nmpc_gym.envs.base import ModelEnv
 from nmpc_gym.models.pendubot import Pendubot, PendubotObservation, PendubotParams
 
@@ -52,11 +53,15 @@ class PendubotEnv(ModelEnv):
     ## Starting State
     Down-down ``(-pi, 0, 0, 0)`` plus ``U(-init_noise, init_noise)`` on every
     component, drawn from ``np_random``; or ``reset(options={"state": x})``
-    (validated: shape ``(4,)``, finite). Other option keys raise ``ValueError``.
+    (validated: shape ``(4,)``, finite, inside ``model.state_range``: angles within
+    1e6 rad, velocities within 200 rad/s). Other option keys raise ``ValueError``.
 
     ## Episode End
-    No termination: the time limit (``max_episode_steps=500``, 10 s at the default
-    20 ms period) is set at registration.
+    No termination, except if the integration leaves the valid states (non-finite or
+    outside ``model.state_range``, e.g. a 20 ms ERK4 step at 200 rad/s): then the last
+    valid state is kept, the episode terminates and ``info["nonfinite_state"]`` /
+    ``info["state_out_of_range"]`` say so. The time limit (``max_episode_steps=500``,
+    10 s at the default 20 ms period) is set at registration.
 
     ## Arguments
     ``gym.make("nmpc_gym/Pendubot-v0", dt=0.02, substeps=10, u_max=0.4, ...)``:
@@ -66,8 +71,9 @@ class PendubotEnv(ModelEnv):
     * ``u_max``: actuator torque limit [N m] (shorthand for ``params.u_max``, 0.4);
     * ``dq_max``: reported joint-velocity limits [rad/s] (shorthand for
       ``params.dq_max``, (7.8, 5)); a safety filter over the env enforces these;
-    * ``velocity_penalty``, ``torque_penalty``, ``limit_penalty``: reward weights;
-    * ``init_noise``: half-width of the initial-state noise;
+    * ``velocity_penalty``, ``torque_penalty``, ``limit_penalty``: reward weights
+      (each in ``[0, 1e6]``);
+    * ``init_noise``: half-width of the initial-state noise (``[0, 10]``);
     * ``params``: :class:`PendubotParams` of the nominal model, or a plain mapping of its
       fields (JSON-friendly);
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
@@ -79,9 +85,10 @@ class PendubotEnv(ModelEnv):
 
     ## Info
     ``state`` (raw state), ``time`` [s], ``applied_action`` (after saturation),
-    ``action_saturated``, ``dq_max``, ``velocity_violation`` (``max(|dq| - dq_max, 0)``
-    per joint), ``velocity_limit_exceeded``, ``upright`` (both links within 0.1 rad
-    of up-up, :meth:`Pendubot.is_upright <nmpc_gym.models.Pendubot.is_upright>`).
+    ``action_saturated``, ``nonfinite_state``, ``state_out_of_range``, ``dq_max``,
+    ``velocity_violation`` (``max(|dq| - dq_max, 0)`` per joint),
+    ``velocity_limit_exceeded``, ``upright`` (both links within 0.1 rad of up-up,
+    :meth:`Pendubot.is_upright <nmpc_gym.models.Pendubot.is_upright>`).
 
     ## Version History
     * v0: initial version.
@@ -91,6 +98,8 @@ class PendubotEnv(ModelEnv):
     #: Velocity entries of the observation are clipped to +-this [rad/s]; far beyond the
     #: Pendubot's range (reachable only by pumping energy for many seconds).
     VEL_OBS_MAX = 100.0
+    #: Largest reward weight accepted (keeps every reward finite on the valid states).
+    MAX_WEIGHT = 1e6
 
     def __init__(
         self,
@@ -108,10 +117,15 @@ class PendubotEnv(ModelEnv):
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
     ) -> None:
-        for name, w in (("velocity_penalty", velocity_penalty), ("torque_penalty", torque_penalty),
-                        ("limit_penalty", limit_penalty), ("init_noise", init_noise)):  # fmt: skip
-            if not np.isfinite(w) or w < 0:
-                raise ValueError(f"PendubotEnv: {name} must be >= 0 and finite, got {w}")
+        weights = {
+            name: as_finite_float(name, w, 0.0, self.MAX_WEIGHT, where="PendubotEnv")
+            for name, w in (
+                ("velocity_penalty", velocity_penalty),
+                ("torque_penalty", torque_penalty),
+                ("limit_penalty", limit_penalty),
+            )
+        }
+        init_noise = as_finite_float("init_noise", init_noise, 0.0, 10.0, where="PendubotEnv")
         # The limits are model parameters; u_max / dq_max here are shorthands for them.
         params = Pendubot.make_params(params, u_max=u_max, dq_max=dq_max)
         model = Pendubot(params)
@@ -122,10 +136,10 @@ class PendubotEnv(ModelEnv):
             )
         super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
-        self.velocity_penalty = float(velocity_penalty)
-        self.torque_penalty = float(torque_penalty)
-        self.limit_penalty = float(limit_penalty)
-        self.init_noise = float(init_noise)
+        self.velocity_penalty = weights["velocity_penalty"]
+        self.torque_penalty = weights["torque_penalty"]
+        self.limit_penalty = weights["limit_penalty"]
+        self.init_noise = init_noise
         self._u_max = float(params.u_max)
         self._dq_max_1, self._dq_max_2 = params.dq_max
         um = float(params.u_max)
@@ -144,12 +158,6 @@ class PendubotEnv(ModelEnv):
     def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         return self.model.down_down + noise
-
-    def _on_reset(self, options: dict[str, Any]) -> None:
-        if options:
-            raise ValueError(
-                f"PendubotEnv.reset: unknown option(s) {sorted(options)}; known: ['state']"
-            )
 
     def _get_obs(self) -> np.ndarray:
         self.observation_map.into(self._measured_state(), self._obs_buf)

@@ -21,15 +21,16 @@ from __future__ import annotations
 import math
 from abc import abstractmethod
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
 from gymnasium import spaces
 
+from nmpc_gym._validate import as_finite_float, as_vector
 from nmpc_gym.envs.base import ModelEnv
-from nmpc_gym.models.base import ERK4_STABILITY_REAL
+from nmpc_gym.models.base import ERK4_STABILITY_REAL, MAX_DT
 from nmpc_gym.models.quadrotor import (
     Crazyflie,
     CrazyflieParams,
@@ -66,6 +67,10 @@ class QuadrotorEnv(ModelEnv):
     RATE_SCALE: ClassVar[float] = 10.0
     #: Bound of the unbounded (scaled) observation entries; they are clipped to +-this.
     OBS_MAX: ClassVar[float] = 100.0
+    #: Largest |coordinate| of the arena and of ``start`` [m] (the models' position range).
+    MAX_POSITION: ClassVar[float] = 1e6
+    #: Largest reward weight accepted (keeps every reward finite).
+    MAX_WEIGHT: ClassVar[float] = 1e6
     #: Rotor positions in the body frame, in units of ``params.l`` (rendering).
     ROTOR_LAYOUT: ClassVar[np.ndarray]
     #: Number of attitude entries (quaternion: 4; sin/cos of Euler angles: 6).
@@ -95,16 +100,23 @@ class QuadrotorEnv(ModelEnv):
         dt = self.DEFAULT_DT if dt is None else dt
         super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
-        arena_arr = np.asarray(arena, dtype=np.float64)
+        arena_msg = (
+            f"{name}: arena must be ((xmin, xmax), (ymin, ymax), (zmin, zmax)) [m], finite, "
+            f"within +-{self.MAX_POSITION:g}, with min < max, got {arena!r}"
+        )
+        if arena is None or isinstance(arena, str | bytes | Mapping):
+            raise TypeError(arena_msg)
+        try:
+            arena_arr = np.array(arena, dtype=np.float64)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(arena_msg) from exc
         if (
             arena_arr.shape != (3, 2)
             or not np.all(np.isfinite(arena_arr))
+            or np.any(np.abs(arena_arr) > self.MAX_POSITION)
             or np.any(arena_arr[:, 0] >= arena_arr[:, 1])
         ):
-            raise ValueError(
-                f"{name}: arena must be ((xmin, xmax), (ymin, ymax), (zmin, zmax)) with "
-                f"min < max, got {arena}"
-            )
+            raise ValueError(arena_msg)
         self.arena = arena_arr
         self._arena_list = arena_arr.ravel().tolist()
         self.start = self._check_point(start, "start")
@@ -113,24 +125,21 @@ class QuadrotorEnv(ModelEnv):
                 f"{name}: start {self.start.tolist()} must lie strictly inside the arena "
                 f"{arena_arr.tolist()}"
             )
-        max_tilt = self.DEFAULT_MAX_TILT if max_tilt is None else float(max_tilt)
-        if not 0 < max_tilt <= math.pi:
-            raise ValueError(f"{name}: max_tilt must be in (0, pi] rad, got {max_tilt}")
+        if max_tilt is None:
+            max_tilt = self.DEFAULT_MAX_TILT
+        max_tilt = as_finite_float("max_tilt", max_tilt, 0.0, math.pi, lo_open=True, where=name)
         self.max_tilt = max_tilt
         self._cos_max_tilt = math.cos(max_tilt)
-        for arg, v in (("init_noise", init_noise), ("input_penalty", input_penalty),
-                       ("crash_penalty", crash_penalty)):  # fmt: skip
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"{name}: {arg} must be finite and >= 0, got {v}")
-        if not np.isfinite(alive_bonus):
-            raise ValueError(f"{name}: alive_bonus must be finite, got {alive_bonus}")
-        self.init_noise = float(init_noise)
-        self.input_penalty = float(input_penalty)
-        self.crash_penalty = float(crash_penalty)
-        self.alive_bonus = float(alive_bonus)
-        if reference_dt is not None and (not np.isfinite(reference_dt) or reference_dt <= 0):
-            raise ValueError(f"{name}: reference_dt must be positive, got {reference_dt}")
-        self.reference_dt = self.dt if reference_dt is None else float(reference_dt)
+        w = self.MAX_WEIGHT
+        self.init_noise = as_finite_float("init_noise", init_noise, 0.0, 1.0, where=name)
+        self.input_penalty = as_finite_float("input_penalty", input_penalty, 0.0, w, where=name)
+        self.crash_penalty = as_finite_float("crash_penalty", crash_penalty, 0.0, w, where=name)
+        self.alive_bonus = as_finite_float("alive_bonus", alive_bonus, -w, w, where=name)
+        if reference_dt is not None:
+            reference_dt = as_finite_float(
+                "reference_dt", reference_dt, 0.0, MAX_DT, lo_open=True, where=name
+            )
+        self.reference_dt = self.dt if reference_dt is None else reference_dt
         self._set_reference(self.start if reference is None else reference)
 
         u_hover = model.hover()[1]
@@ -146,7 +155,7 @@ class QuadrotorEnv(ModelEnv):
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self._obs_lo = -high
         self._obs_hi = high
-        self._ref = self._reference_at(0.0)
+        self._ref = self._ref_next = self._reference_at(0.0)
         self._crash = ""
         self._trail: deque[np.ndarray] = deque(maxlen=300)
 
@@ -154,15 +163,8 @@ class QuadrotorEnv(ModelEnv):
 
     # ---------------------------------------------------------------- reference
     def _check_point(self, p: Any, what: str) -> np.ndarray:
-        try:
-            arr = np.asarray(p, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{type(self).__name__}: {what} must be 3 numbers, got {p!r}") from exc
-        if arr.shape != (3,) or not np.all(np.isfinite(arr)):
-            raise ValueError(
-                f"{type(self).__name__}: {what} must be a finite (3,) position, got {p!r}"
-            )
-        return arr
+        m = self.MAX_POSITION
+        return as_vector(what, p, 3, -m, m, where=type(self).__name__, labels=("x", "y", "z"))
 
     def _set_reference(self, reference: Reference) -> None:
         """Validate and store a reference (point, callable or ``(T, 3)`` samples)."""
@@ -205,22 +207,40 @@ class QuadrotorEnv(ModelEnv):
         rates = rng.uniform(-e, e, 3)
         return self._compose_state(pos, angles, vel, rates)
 
-    def _on_reset(self, options: dict[str, Any]) -> None:
-        if "reference" in options:
-            self._set_reference(options.pop("reference"))
+    def _check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+        checked: dict[str, Any] = {}
+        if "reference" in options:  # validated (incl. its value at t = 0) before any change
+            ref = position_reference(
+                options.pop("reference"), self.reference_dt, f"{type(self).__name__}: reference"
+            )
+            checked["reference"] = (ref, ref(0.0))
+        # a subclass accepts a reset option `key` by defining a pure validator
+        # `_check_<key>(value) -> value` (e.g. the obstacle envs' "scene")
+        extra = sorted(
+            k
+            for k in options
+            if callable(getattr(self, f"_check_{k}", None))
+            and not hasattr(QuadrotorEnv, f"_check_{k}")  # not the base classes' own checks
+        )
+        for key in extra:
+            checked[key] = getattr(self, f"_check_{key}")(options.pop(key))
         if options:
             raise ValueError(
                 f"{type(self).__name__}.reset: unknown option(s) {sorted(options)}; "
-                "known: ['reference', 'state']"
+                f"known: {['reference', 'state', *extra]}"
             )
-        self._check_initial_state(self._x)
-        self._ref = self._reference_at(0.0)
+        return checked
+
+    def _on_reset(self, options: dict[str, Any]) -> None:
+        if "reference" in options:
+            self._ref_of, ref0 = options["reference"]
+            self._ref = ref0
+        else:
+            self._ref = self._reference_at(0.0)  # validated when the reference was set
+        self._ref_next = self._ref
         self._crash = self._crash_reason(self._x)
         self._trail.clear()
         self._trail.append(self._x[0:3].copy())
-
-    def _check_initial_state(self, x: np.ndarray) -> None:
-        """Model-specific checks of a reset state (hook)."""
 
     # ---------------------------------------------------------------- step hooks
     def _step_outputs(self) -> list[ca.Function]:
@@ -245,11 +265,18 @@ class QuadrotorEnv(ModelEnv):
     def _extra_crash_reason(self, x: np.ndarray) -> str:
         return ""
 
+    def _pre_step(self, t_next: float) -> None:
+        # the reference at the end of the step, validated before the env changes
+        self._ref_next = self._reference_at(t_next)
+
     def _reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
-        self._ref = ref = self._reference_at(self._t)
-        crash = self._crash_reason(x, self._up_z_next.item())  # x: the simulator's output
+        self._ref = ref = self._ref_next
+        if self._nonfinite or self._out_of_range:  # x is the last valid state (kept)
+            crash = "non-finite" if self._nonfinite else "out-of-range"
+        else:
+            crash = self._crash_reason(x, self._up_z_next.item())  # x: the simulator's output
         self._crash = crash
         if self.render_mode is not None:
             self._trail.append(x[0:3].copy())
@@ -417,7 +444,10 @@ class CrazyflieEnv(QuadrotorEnv):
     Terminated on a crash, reported in ``info["crash"]``: ``"ground"`` (``z`` below
     the arena floor, default 0), ``"arena"`` (outside ``arena``, default
     ``|x|, |y| <= 3``, ``z <= 3`` m), ``"flipped"`` (tilt of the body z-axis above
-    ``max_tilt``, default 90 deg) or ``"non-finite"``. Truncated by the time limit
+    ``max_tilt``, default 90 deg), ``"non-finite"`` or ``"out-of-range"`` (the
+    integration left the valid states, ``model.state_range``: the last valid state is
+    kept, ``info["nonfinite_state"]`` / ``info["state_out_of_range"]`` say which, a
+    warning is logged). Truncated by the time limit
     (``max_episode_steps=1000``, 15 s at 15 ms) set at registration.
 
     ## Arguments
