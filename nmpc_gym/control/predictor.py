@@ -26,11 +26,16 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
-from nmpc_gym.models.base import Model, erk4
+from nmpc_gym._validate import as_bool, as_choice, as_finite_float, as_int
+from nmpc_gym.models.base import MAX_DT, MAX_SUBSTEPS, Model, erk4
 
 __all__ = ["DelayCompensated", "RTTEstimator", "StatePredictor"]
 
 _EPS = 1e-9
+#: Longest RTT buffer, in control periods.
+MAX_RTT_PERIODS = 10_000
+#: Largest RTT an :class:`RTTEstimator` accepts [s].
+MAX_RTT_S = 1e3
 
 
 class StatePredictor:
@@ -56,7 +61,17 @@ class StatePredictor:
             the model's :meth:`~nmpc_gym.models.Model.equilibrium`, e.g. the hover input).
         max_rtt: longest RTT the input buffer must cover [s] (default ``max(4 rtt,
             10 dt)``); a longer RTT raises ``ValueError``.
-        clip: saturate buffered inputs at the model's bounds (the plant does).
+        clip: saturate buffered inputs at the model's bounds (the plant does). Without
+            it, inputs more than ten actuator ranges outside the bounds are rejected.
+
+    Raises:
+        TypeError: for a model that is not a :class:`~nmpc_gym.models.Model` or arguments
+            of the wrong type.
+        ValueError: for ``dt`` outside ``(0, 10]``, ``substeps`` outside ``[1, 1000]``, an
+            RTT < 0 or above ``max_rtt`` (at most ``MAX_RTT_PERIODS`` periods), or a
+            non-finite ``u_init``; measurements are checked against the model's
+            :attr:`~nmpc_gym.models.Model.state_range`. Everything is checked before
+            anything is stored.
 
     Example:
         >>> from nmpc_gym.models import Crazyflie
@@ -81,20 +96,31 @@ class StatePredictor:
             raise TypeError(
                 f"StatePredictor: model must be a nmpc_gym Model, got {type(model).__name__}"
             )
-        if not np.isfinite(dt) or dt <= 0:
-            raise ValueError(f"StatePredictor: dt must be positive, got {dt}")
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"StatePredictor: substeps must be a positive integer, got {substeps}")
-        self.model = model
-        self.dt = float(dt)
-        self.substeps = int(substeps)
-        self.rtt = self._check_rtt(rtt)
-        self.max_rtt = float(max(4 * self.rtt, 10 * self.dt) if max_rtt is None else max_rtt)
+        where = "StatePredictor"
+        dt = as_finite_float("dt", dt, 0.0, MAX_DT, lo_open=True, where=where)
+        substeps = as_int("substeps", substeps, 1, MAX_SUBSTEPS, where=where)
+        rtt_cap = MAX_RTT_PERIODS * dt
+        if max_rtt is None:
+            rtt = as_finite_float("rtt", rtt, 0.0, rtt_cap, where=where)
+            max_rtt = min(max(4 * rtt, 10 * dt), rtt_cap)
+        else:
+            max_rtt = as_finite_float("max_rtt", max_rtt, 0.0, rtt_cap, where=where)
+            rtt = as_finite_float("rtt", rtt, 0.0, max_rtt, where=where)
+        clip = as_bool("clip", clip, where=where)
         if u_init is None:
             u_init = model.equilibrium()[1]
-        self.clip = bool(clip)
+        u_init = model.check_input(u_init, "StatePredictor u_init")
+        self.model = model
+        self.dt = dt
+        self.substeps = substeps
+        self.rtt = rtt
+        self.max_rtt = float(max_rtt)
+        self.clip = clip
         self._lo, self._hi = model.u_min.astype(float), model.u_max.astype(float)
-        self.u_init = self._clip(model.check_input(u_init, "StatePredictor u_init"))
+        span = np.where(np.isfinite(self._hi - self._lo), self._hi - self._lo, np.inf)
+        #: unclipped inputs must lie within ten actuator ranges of the bounds
+        self._u_sane = (self._lo - 10 * span, self._hi + 10 * span)
+        self.u_init = self._clip(self._check_u(u_init, "StatePredictor u_init"))
         self._F = model.simulator(self.dt, self.substeps)
         h = ca.SX.sym("h")
         self._Fh = BufferedFunction(
@@ -104,10 +130,18 @@ class StatePredictor:
         self.reset()
 
     def _check_rtt(self, rtt: float) -> float:
-        rtt = float(rtt)
-        if not np.isfinite(rtt) or rtt < 0:
-            raise ValueError(f"StatePredictor: rtt must be finite and >= 0, got {rtt}")
-        return rtt
+        return as_finite_float("rtt", rtt, 0.0, self.max_rtt + _EPS, where="StatePredictor")
+
+    def _check_u(self, u: Any, what: str) -> np.ndarray:
+        u = self.model.check_input(u, what)
+        if not self.clip:
+            lo, hi = self._u_sane
+            if np.any(u < lo) or np.any(u > hi):
+                raise ValueError(
+                    f"{what}: {u.tolist()} is more than ten actuator ranges outside the input "
+                    f"bounds [{self._lo.tolist()}, {self._hi.tolist()}] (clip=False)"
+                )
+        return u
 
     def _clip(self, u: np.ndarray) -> np.ndarray:
         return np.clip(u, self._lo, self._hi) if self.clip else u
@@ -115,24 +149,26 @@ class StatePredictor:
     def reset(self, u_init: Any = None) -> None:
         """Forget the sent inputs (the buffer is refilled with ``u_init``)."""
         if u_init is not None:
-            self.u_init = self._clip(self.model.check_input(u_init, "StatePredictor u_init"))
+            self.u_init = self._clip(self._check_u(u_init, "StatePredictor u_init"))
         self._buf.clear()
         for _ in range(self._buf.maxlen or 0):
             self._buf.append(self.u_init.copy())
 
     def push(self, u: Any) -> None:
         """Record the input sent in this control period."""
-        self._buf.append(self._clip(self.model.check_input(u, "StatePredictor input")))
+        self._buf.append(self._clip(self._check_u(u, "StatePredictor input")))
 
     def predict(self, x: Any, rtt: float | None = None) -> np.ndarray:
         """The state ``rtt`` seconds after the measurement ``x`` (default ``self.rtt``)."""
         x = self.model.check_state(x, "StatePredictor measurement")
-        rtt = self.rtt if rtt is None else self._check_rtt(rtt)
-        if rtt > self.max_rtt + _EPS:
-            raise ValueError(
-                f"StatePredictor: rtt={rtt:.4g} s exceeds max_rtt={self.max_rtt:.4g} s "
-                "(the input buffer); construct the predictor with a larger max_rtt"
-            )
+        if rtt is not None:
+            rtt = as_finite_float("rtt", rtt, where="StatePredictor.predict")
+            if not 0.0 <= rtt <= self.max_rtt + _EPS:
+                raise ValueError(
+                    f"StatePredictor: rtt={rtt:.4g} s must be in [0, max_rtt={self.max_rtt:.4g}] s "
+                    "(the input buffer); construct the predictor with a larger max_rtt"
+                )
+        rtt = self.rtt if rtt is None else rtt
         s = rtt / self.dt
         M = math.floor(s + _EPS)
         f = s - M
@@ -161,30 +197,33 @@ class RTTEstimator:
     weight ``alpha``; before the first sample it returns ``initial``.
 
     Args:
-        initial: estimate before any sample [s].
-        window: number of samples kept (median).
+        initial: estimate before any sample [s], in ``[0, 1000]``.
+        window: number of samples kept (median), in ``[1, 100000]``.
         method: ``"median"`` or ``"ema"``.
         alpha: EMA weight of a new sample, in (0, 1].
+
+    Raises:
+        TypeError / ValueError: for an argument (or an RTT sample) of the wrong type or
+            outside its range.
     """
 
     def __init__(
         self, initial: float = 0.0, window: int = 20, method: str = "median", alpha: float = 0.2
     ) -> None:
-        if method not in ("median", "ema"):
-            raise ValueError(f"RTTEstimator: method must be 'median' or 'ema', got {method!r}")
-        if window < 1 or not 0 < alpha <= 1:
-            raise ValueError("RTTEstimator: need window >= 1 and 0 < alpha <= 1")
-        self.initial = float(initial)
+        where = "RTTEstimator"
+        initial = as_finite_float("initial", initial, 0.0, MAX_RTT_S, where=where)
+        window = as_int("window", window, 1, 100_000, where=where)
+        method = as_choice("method", method, ("median", "ema"), where=where)
+        alpha = as_finite_float("alpha", alpha, 0.0, 1.0, lo_open=True, where=where)
+        self.initial = initial
         self.method = method
-        self.alpha = float(alpha)
-        self._samples: deque[float] = deque(maxlen=int(window))
+        self.alpha = alpha
+        self._samples: deque[float] = deque(maxlen=window)
         self._ema = self.initial
 
     def update(self, rtt: float) -> float:
         """Add a measured RTT [s]; return the new estimate."""
-        rtt = float(rtt)
-        if not np.isfinite(rtt) or rtt < 0:
-            raise ValueError(f"RTTEstimator: RTT samples must be finite and >= 0, got {rtt}")
+        rtt = as_finite_float("rtt", rtt, 0.0, MAX_RTT_S, where="RTTEstimator.update")
         self._ema = rtt if not self._samples else self.alpha * rtt + (1 - self.alpha) * self._ema
         self._samples.append(rtt)
         return self.value
@@ -226,6 +265,20 @@ class DelayCompensated:
         predictor: StatePredictor,
         estimator: RTTEstimator | None = None,
     ) -> None:
+        if not callable(controller):
+            raise TypeError(
+                f"DelayCompensated: controller must be callable (x, t) -> u, got {controller!r}"
+            )
+        if not isinstance(predictor, StatePredictor):
+            raise TypeError(
+                f"DelayCompensated: predictor must be a StatePredictor, got "
+                f"{type(predictor).__name__}"
+            )
+        if estimator is not None and not isinstance(estimator, RTTEstimator):
+            raise TypeError(
+                f"DelayCompensated: estimator must be an RTTEstimator or None, got "
+                f"{type(estimator).__name__}"
+            )
         self.controller = controller
         self.predictor = predictor
         self.estimator = estimator

@@ -18,11 +18,14 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._validate import as_choice, as_finite_float, as_int, as_vector
 from nmpc_gym.models.base import erk4
 
 __all__ = ["CommunicationDelay"]
 
 _EPS = 1e-9
+#: Longest delay accepted, in control periods (bounds the history and the action queue).
+MAX_DELAY_PERIODS = 10_000
 
 
 class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
@@ -70,6 +73,14 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
             action-space point closest to 0).
         seed: seed of the jitter generator.
 
+    Raises:
+        TypeError: for an env that is not an ``nmpc_gym`` env, or arguments of a wrong type.
+        ValueError: for delays that are negative, non-finite or longer than
+            ``MAX_DELAY_PERIODS`` periods, a fractional actuation delay, or an
+            ``initial_action`` of the wrong shape or non-finite. Every argument is checked
+            before anything is set; :meth:`step` rejects a bad action at the call that
+            brings it (not when it reaches the plant).
+
     Example:
         >>> import gymnasium as gym
         >>> import nmpc_gym
@@ -92,12 +103,9 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         initial_action: Any = None,
         seed: int | None = None,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self, measurement_delay=measurement_delay, actuation_delay=actuation_delay,
-            jitter=jitter, initial_action=None if initial_action is None else list(initial_action),
-            seed=seed,
-        )  # fmt: skip
-        gym.Wrapper.__init__(self, env)
+        where = "CommunicationDelay"
+        if not isinstance(env, gym.Env):
+            raise TypeError(f"{where}: env must be a gymnasium Env, got {type(env).__name__}")
         base = env.unwrapped
         for attr in ("model", "plant", "dt", "substeps"):
             if not hasattr(base, attr):
@@ -107,14 +115,27 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 )
         if not isinstance(env.action_space, gym.spaces.Box):
             raise TypeError(f"CommunicationDelay: needs a Box action space, got {env.action_space}")
-        self.dt = float(base.dt)
-        for name, v in (
-            ("measurement_delay", measurement_delay),
-            ("actuation_delay", actuation_delay),
-            ("jitter", jitter),
-        ):
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"CommunicationDelay: {name} must be finite and >= 0, got {v}")
+        dt = float(base.dt)
+        d_max = MAX_DELAY_PERIODS * dt
+        measurement_delay = as_finite_float(
+            "measurement_delay", measurement_delay, 0.0, d_max, where=where
+        )
+        actuation_delay = as_finite_float(
+            "actuation_delay", actuation_delay, 0.0, d_max, where=where
+        )
+        jitter = as_finite_float("jitter", jitter, 0.0, d_max - measurement_delay, where=where)
+        if seed is not None:
+            seed = as_int("seed", seed, 0, 2**63 - 1, where=where)
+        model = base.model
+        if initial_action is not None:
+            initial_action = as_vector("initial_action", initial_action, model.nu, where=where)
+        gym.utils.RecordConstructorArgs.__init__(
+            self, measurement_delay=measurement_delay, actuation_delay=actuation_delay,
+            jitter=jitter, initial_action=None if initial_action is None else list(initial_action),
+            seed=seed,
+        )  # fmt: skip
+        gym.Wrapper.__init__(self, env)
+        self.dt = dt
         a = actuation_delay / self.dt
         if abs(a - round(a)) > 1e-6:
             raise ValueError(
@@ -126,7 +147,6 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.actuation_delay = self.actuation_steps * self.dt
         self.measurement_delay = float(measurement_delay)
         self.jitter = float(jitter)
-        model = base.model
         if initial_action is None:  # the input that holds the robot's operating point
             initial_action = model.equilibrium()[1]
         self.initial_action = np.asarray(initial_action, dtype=np.float64).reshape(model.nu)
@@ -162,16 +182,17 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 whole periods in the RTT, rounded down); the rest is measurement delay.
             **kwargs: ``jitter``, ``initial_action``, ``seed``.
         """
+        where = "CommunicationDelay.from_rtt"
         dt = float(env.unwrapped.dt)
-        if unit not in ("s", "periods"):
-            raise ValueError(
-                f"CommunicationDelay.from_rtt: unit must be 's' or 'periods', got {unit!r}"
-            )
-        rtt_s = float(rtt) * (dt if unit == "periods" else 1.0)
-        if not np.isfinite(rtt_s) or rtt_s < 0:
-            raise ValueError(f"CommunicationDelay.from_rtt: rtt must be finite and >= 0, got {rtt}")
+        unit = as_choice("unit", unit, ("s", "periods"), where=where)
+        rtt = as_finite_float(
+            "rtt", rtt, 0.0, MAX_DELAY_PERIODS * (1.0 if unit == "periods" else dt), where=where
+        )
+        rtt_s = rtt * (dt if unit == "periods" else 1.0)
         whole = math.floor(rtt_s / dt + 1e-9)
-        a = whole // 2 if actuation_steps is None else int(actuation_steps)
+        if actuation_steps is not None:
+            actuation_steps = as_int("actuation_steps", actuation_steps, 0, whole, where=where)
+        a = whole // 2 if actuation_steps is None else actuation_steps
         if a < 0 or a * dt > rtt_s + 1e-12:
             raise ValueError(
                 f"CommunicationDelay.from_rtt: actuation_steps={a} does not fit in rtt={rtt_s} s"
@@ -187,6 +208,8 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
+        if seed is not None:
+            seed = as_int("seed", seed, 0, 2**63 - 1, where="CommunicationDelay.reset")
         obs, info = self.env.reset(seed=seed, options=options)
         if seed is not None:
             self._rng = np.random.default_rng([seed, 0x5E1A])
@@ -204,7 +227,10 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self._delayed_obs(d), info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        sent = np.array(action, dtype=np.float64, copy=True).reshape(self.initial_action.shape)
+        # rejected here, at the call that brings it, not periods later at the plant
+        sent = as_vector(
+            "action", action, self.initial_action.size, where="CommunicationDelay.step"
+        )
         self._queue.append(sent)
         applied = self._queue.popleft()
         obs, reward, terminated, truncated, info = self.env.step(applied)
@@ -238,7 +264,11 @@ class CommunicationDelay(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def delayed_state(self, d: float | None = None) -> np.ndarray:
         """The raw state of time ``t_n - d`` (default: the nominal measurement delay)."""
-        d = self.measurement_delay if d is None else float(d)
+        if d is not None:
+            d = as_finite_float(
+                "d", d, 0.0, self.measurement_delay + self.jitter, where="delayed_state"
+            )
+        d = self.measurement_delay if d is None else d
         idx, frac = self._locate(d)
         if idx < 0:
             return self._xs[0].copy()  # before t = 0: the initial state
