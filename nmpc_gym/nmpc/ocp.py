@@ -24,7 +24,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from nmpc_gym.models.base import Model, erk4
+from nmpc_gym._validate import as_int
+from nmpc_gym.models.base import MAX_SUBSTEPS, Model, erk4
 
 __all__ = ["OCP"]
 
@@ -34,6 +35,10 @@ _OPTIONS = (
     "con_h_expr_e", "lh_e", "uh_e", "idxsbx", "idxsh", "idxsh_e",
     "Zl", "Zu", "zl", "zu", "Zl_e", "Zu_e", "zl_e", "zu_e", "name",
 )  # fmt: skip
+
+
+#: Options that are sizes, with their upper bounds (issue 14: bounded work).
+_SIZES = {"N": 10_000, "steps": MAX_SUBSTEPS, "n_p": 100_000}
 
 
 class OCP:
@@ -77,10 +82,23 @@ class OCP:
         (4, 1, 5, (10, 5))
     """
 
+    #: Largest horizon accepted (the problem data grow with N, the condensed QP with N^2).
+    MAX_N = 10_000
+
     def __init__(self, model: Model | ca.Function, **options: Any) -> None:
         unknown = sorted(set(options) - set(_OPTIONS))
         if unknown:
             raise ValueError(f"OCP: unknown option(s) {unknown}; known options: {list(_OPTIONS)}")
+        # issue 14: types and sizes first (TypeError for non-numbers, bounded work)
+        for key, val in options.items():
+            if key != "name" and not key.endswith("_expr") and not key.endswith("_expr_e"):
+                if isinstance(val, str | bytes | dict | set) or (val is None and key in _SIZES):
+                    raise TypeError(f"OCP.{key}: expected numbers, got {val!r}")
+        for key, hi in _SIZES.items():
+            if key in options:
+                as_int(f"OCP.{key}", options[key], 1 if key != "n_p" else 0, hi)
+        if "name" in options and not isinstance(options["name"], str):
+            raise TypeError(f"OCP.name: expected a string, got {options['name']!r}")
         self.model = model
         default_name = model.name() if isinstance(model, ca.Function) else model.name
         self.name = str(options.get("name", default_name))
