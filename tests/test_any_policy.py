@@ -278,13 +278,18 @@ def _tiny_policy(nets=(8,), seed=0, **kw):
 def test_codegen_false_never_invokes_the_compiler(no_compiler):
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
-    for policy in (_sb3("TD3"), _sb3("PPO"), "pendubot-ddpg", _tiny_policy()):
+    sb3_models = [_sb3(a) for a in ("TD3", "DDPG", "SAC", "PPO", "A2C")]
+    for policy in (*sb3_models, "pendubot-ddpg", _tiny_policy()):
         env = gym.make(PENDUBOT, dt=0.002, substeps=1)
         f = NMPCSafetyFilter(env, policy=policy, codegen=False)
         f.reset(seed=0)
         for _ in range(3):
-            f.step()
+            _, _, _, _, info = f.step()
         assert f.policy.codegen is False
+        assert info["safety_filter"]["qp_status"] == "success"
+        X, U = f.core.reference  # the policy's own closed loop on the model
+        _Xp, Up = f.policy.rollout(X[0], f.ocp.N, float(f.ocp.dt[0]), f.ocp.steps, backend="numpy")
+        np.testing.assert_allclose(U, Up, atol=1e-9)
         f.close()
     assert not no_compiler
 
