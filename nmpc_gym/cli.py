@@ -42,6 +42,12 @@ def _crazyflie(args: argparse.Namespace, rest: list[str]) -> int:
     return run(args)
 
 
+def _obstacles(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.obstacles import run
+
+    return run(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``nmpc-gym`` console script."""
     parser = argparse.ArgumentParser(prog="nmpc-gym", description=__doc__)
@@ -66,6 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("crazyflie", help=crazyflie.HELP)
     crazyflie.add_arguments(p)
     p.set_defaults(func=_crazyflie)
+
+    from nmpc_gym.experiments import obstacles  # import-light as well
+
+    p = sub.add_parser("obstacles", help=obstacles.HELP)
+    obstacles.add_arguments(p)
+    p.set_defaults(func=_obstacles)
 
     from nmpc_gym.benchmarks import BENCHMARKS
 

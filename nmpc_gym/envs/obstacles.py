@@ -182,6 +182,7 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         info["clearance"] = gap
         info["min_obstacle_distance"] = float(dist.min(initial=np.inf))
         info["min_clearance"] = float(gap.min(initial=np.inf))
+        info["step_min_obstacle_distance"] = float(self._step_min.min(initial=np.inf))
         info["collision"] = self._crash == "collision"
         return info
 
@@ -255,7 +256,10 @@ class CrazyflieBallsEnv(CrazyflieObstacleEnv):
     ``obstacle_distance`` (``(M,)`` centre-to-centre distance [m], ``inf`` for an
     absent ball; compare with a controller's ``d_C``), ``clearance`` (``(M,)`` surface
     gap ``distance - radius - vehicle_radius`` [m], negative = collision),
-    ``min_obstacle_distance``, ``min_clearance``, ``collision`` (bool).
+    ``min_obstacle_distance``, ``min_clearance``, ``step_min_obstacle_distance`` (the
+    closest centre distance *within* the last period, relative motion linear between
+    the samples: what a check at the samples alone misses, sec. 6.3.2), ``collision``
+    (bool).
 
     ## Version History
     * v0: initial version.

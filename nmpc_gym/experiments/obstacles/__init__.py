@@ -1,0 +1,157 @@
+"""Thesis chapter 6 as commands: the Crazyflie among moving and static obstacles.
+
+``nmpc-gym obstacles <name> --out DIR [--quick] [--scenes S]`` runs one experiment
+(or ``all``) and writes ``DIR/<name>*.png`` (figures), ``DIR/<name>.json`` (the
+numbers, strict JSON) and ``DIR/<name>.csv`` (one row per run, by column name):
+
+* :mod:`~.harness` - the RTI planner of NLP (6.3), the closed loop, its metrics;
+* :mod:`~.proposition` - Fig. 6.3 and Proposition 1 checked on samples;
+* :mod:`~.scenarios` - ``balls`` (Figs. 6.4, 6.6) and ``clutter`` (Fig. 6.5): LCL vs
+  squared over seeded scenes, the table of sec. 6.4.3, the scenes as data;
+* :mod:`~.scaling` - solve time vs the number of obstacles at N = 50.
+
+``--quick`` is a seconds-to-a-minute version for the tests. Times are wall-clock on the
+machine at hand (shared CPUs inflate the tails): measurements, not assertions. This
+module is import-light (the experiments load when run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import textwrap
+import time
+from pathlib import Path
+from typing import Any, NamedTuple
+
+__all__ = ["DESCRIPTION", "EXPERIMENTS", "HELP", "add_arguments", "run", "run_experiment"]
+
+
+class Experiment(NamedTuple):
+    """An experiment: the module whose ``run(opts)`` (or ``run_<name>``) it is, and its help."""
+
+    module: str
+    help: str
+
+
+#: ``name -> Experiment``, in the order ``all`` runs them.
+EXPERIMENTS: dict[str, Experiment] = {
+    "proposition": Experiment(
+        "proposition",
+        "Fig. 6.3: linearised feasible sets of (6.1) and (6.2) at three points; "
+        "Proposition 1 (H2 in H1 in S) checked on sampled points",
+    ),
+    "balls": Experiment(
+        "scenarios",
+        "Figs. 6.4, 6.6: balls thrown at the Crazyflie flying to p1 and p2, LCL vs squared "
+        "over seeded scenes; clearance, violation, path, time to goal, solve times",
+    ),
+    "clutter": Experiment(
+        "scenarios",
+        "Fig. 6.5: static spheres on the way to p1, LCL vs squared over seeded scenes",
+    ),
+    "scaling": Experiment(
+        "scaling", "solve time per RTI vs the number of obstacles (1..20) at N = 50"
+    ),
+}
+
+HELP = "thesis ch. 6 experiments: Crazyflie among obstacles (writes PNG + JSON + CSV to --out)"
+DESCRIPTION = (
+    "Thesis chapter 6: real-time NMPC for quadrotor motion generation among moving and "
+    "static obstacles with the least-conservative linearised (LCL) constraint (6.1) vs the "
+    "squared form (6.2). Each experiment writes OUT/<name>*.png, OUT/<name>.json and "
+    "OUT/<name>.csv and prints its table."
+)
+
+
+def _epilog(width: int = 88) -> str:
+    pad = max(len(n) for n in EXPERIMENTS) + 4
+    items = [*((n, e.help) for n, e in EXPERIMENTS.items()), ("all", "every experiment above")]
+    lines = ["experiments:"]
+    for n, text in items:
+        first = f"  {n:<{pad - 2}}"
+        lines += textwrap.wrap(text, width, initial_indent=first, subsequent_indent=" " * pad)
+    return "\n".join(lines)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of ``nmpc-gym obstacles``."""
+    p.description = textwrap.fill(DESCRIPTION, 88)
+    p.epilog = _epilog()
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.add_argument(
+        "name",
+        choices=[*EXPERIMENTS, "all"],
+        metavar="NAME",
+        help=f"experiment to run: {', '.join(EXPERIMENTS)} or all (see below)",
+    )
+    p.add_argument(
+        "--out",
+        default="results/obstacles",
+        help="output folder of the PNG, JSON and CSV files (default: %(default)s)",
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="short version (3 scenes, few obstacle counts) used by the tests",
+    )
+    p.add_argument(
+        "--scenes",
+        type=int,
+        default=None,
+        help="seeded scenes per scenario (default: 50, --quick: 3)",
+    )
+    p.add_argument(
+        "--no-codegen",
+        action="store_true",
+        help="evaluate the NMPC's CasADi functions in the CasADi VM",
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def run_experiment(
+    name: str,
+    out: str | Path,
+    quick: bool = False,
+    codegen: bool = True,
+    show_progress: bool = True,
+    scenes: int | None = None,
+) -> dict[str, Any]:
+    """Run one experiment (or ``"all"``) and return its numbers (also written to ``out``).
+
+    Raises:
+        ValueError: for an unknown experiment or a number of scenes < 1.
+    """
+    names = list(EXPERIMENTS) if name == "all" else [name]
+    for n in names:
+        if n not in EXPERIMENTS:
+            raise ValueError(
+                f"obstacles: unknown experiment {n!r}; choose from {[*EXPERIMENTS, 'all']}"
+            )
+    if scenes is not None and scenes < 1:
+        raise ValueError(f"obstacles: scenes must be >= 1, got {scenes}")
+    from nmpc_gym.experiments.common import output_dir
+    from nmpc_gym.experiments.obstacles.harness import Options
+
+    opts = Options(output_dir(out), quick, codegen, show_progress, scenes)
+    data = {}
+    for n in names:
+        module = importlib.import_module(f"{__name__}.{EXPERIMENTS[n].module}")
+        fn = getattr(module, f"run_{n}", None) or module.run
+        t0 = time.perf_counter()
+        data[n] = fn(opts)
+        print(f"({n}: {time.perf_counter() - t0:.1f} s)")
+    return data[name] if name != "all" else data
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the experiment selected by the parsed :func:`add_arguments` options."""
+    run_experiment(
+        args.name,
+        args.out,
+        quick=args.quick,
+        codegen=not args.no_codegen,
+        show_progress=not args.no_progress,
+        scenes=args.scenes,
+    )
+    return 0
