@@ -1,5 +1,7 @@
 """Engine tests of issue 9: soft constraints without slack variables (the Riccati
-active set and DAQP's slack / row working sets), exact against full QPs and IPOPT."""
+active set and DAQP's slack / row working sets), exact against full QPs and IPOPT;
+bit-identical replays after reset(); Levenberg-Marquardt, SQP iterations per step and
+the deadline rule."""
 
 from __future__ import annotations
 
@@ -222,5 +224,114 @@ def test_cartpole_sqp_with_saturated_inputs_and_soft_limits_matches_ipopt():
         np.testing.assert_allclose(res.su, ref.su, atol=1e-5)
 
 
-def test_pendubot_model_import_is_used():
-    assert Pendubot().nx == 4
+BACKENDS = ["daqp_condensed", "osqp_condensed", "osqp_sparse"]
+
+
+def _replay(solver, x0, steps, sim):
+    us = []
+    x = x0.copy()
+    for _ in range(steps):
+        r = solver.step(x)
+        us.append(r.u.copy())
+        x = sim(x, r.u0)
+    return np.array(us)
+
+
+@pytest.mark.parametrize("qp_solver", BACKENDS)
+@pytest.mark.parametrize("problem", ["pendubot_soft", "crazyflie_step"])
+def test_reset_replays_bit_identical(qp_solver, problem):
+    """reset() forgets every warm start (DAQP active / working sets, OSQP iterates, the
+    shortcut's state): the same closed loop after reset() gives the same bits."""
+    if problem == "pendubot_soft":
+        ocp = pendubot_ocp()
+        model = Pendubot()
+        F = model.simulator(0.002)
+        x0, u0 = X0_PENDUBOT * 0.5, np.zeros(1)
+        yref = None
+    else:
+        from nmpc_gym.models import Crazyflie
+        from nmpc_gym.presets.crazyflie import crazyflie_ocp
+
+        model = Crazyflie()
+        ocp = crazyflie_ocp(N=12, model=model)
+        F = model.simulator(0.015)
+        x0, u0 = model.hover()
+        xg, _ = model.hover((0.3, -0.3, 0.2))
+        yref = (np.tile(np.concatenate([xg, u0]), (12, 1)), xg)
+    s = RTISolver(ocp, qp_solver=qp_solver, codegen=False)
+
+    def sim(x, u):
+        return F(x, u)[0].copy()
+
+    runs = []
+    for _ in range(2):
+        s.reset(x0, u0)
+        if yref is not None:
+            s.set_reference(*yref)
+        runs.append(_replay(s, x0, 25, sim))
+    np.testing.assert_array_equal(runs[0], runs[1])
+
+
+def test_levenberg_marquardt_keeps_the_sqp_fixed_point():
+    ocp = pendubot_ocp()
+    ref = solve_ocp_ipopt(ocp, X0_PENDUBOT)
+    res = RTISolver(ocp, codegen=False, levenberg_marquardt=0.5).solve(
+        X0_PENDUBOT, tol=1e-11, max_iter=500
+    )
+    assert res.status == "success"
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
+    # and it damps the first RTI step (smaller than the Gauss-Newton step)
+    a = RTISolver(ocp, codegen=False, shift=False)
+    b = RTISolver(ocp, codegen=False, shift=False, levenberg_marquardt=10.0)
+    ra, rb = a.step(X0_PENDUBOT), b.step(X0_PENDUBOT)
+    assert np.abs(rb.u).max() < np.abs(ra.u).max()
+
+
+def test_sqp_iterations_per_step_converge_to_the_nlp_solution():
+    ocp = pendubot_ocp()
+    ref = solve_ocp_ipopt(ocp, X0_PENDUBOT)
+    s = RTISolver(ocp, codegen=False, shift=False, sqp_iters=30)
+    r = s.step(X0_PENDUBOT)
+    assert r.status == "success" and r.sqp_iter == 30
+    np.testing.assert_allclose(r.u, ref.u, atol=1e-6)
+
+
+def test_time_budget_stops_iterations_and_deadline_applies_previous_input():
+    ocp = pendubot_ocp()
+    # a generous budget: all iterations fit, nothing late
+    s = RTISolver(ocp, codegen=False, sqp_iters=3, time_budget_us=1e7)
+    r = s.step(X0_PENDUBOT)
+    assert r.status == "success" and r.sqp_iter == 3 and not r.fallback
+    # a budget no step can meet: one iteration, then the deadline rule applies the
+    # previous solution's stage-1 input (here: the shifted plan of the step before)
+    s = RTISolver(ocp, codegen=False, sqp_iters=5, time_budget_us=1e-3)
+    s.step(X0_PENDUBOT)
+    u_prev = s.U[0].copy()  # the shifted plan's first input = old stage-1 input
+    r = s.step(X0_PENDUBOT)
+    assert r.status == "deadline" and r.fallback and r.sqp_iter == 1
+    np.testing.assert_array_equal(r.u0, np.clip(u_prev, ocp.lbu, ocp.ubu))
+    assert np.all(np.isfinite(r.u)) and r.u0.shape == (1,)
+
+
+def test_merit_line_search_in_rti_gives_a_bounded_successful_step():
+    ocp = pendubot_ocp()
+    s = RTISolver(ocp, codegen=False, line_search=True)
+    r = s.step(X0_PENDUBOT)
+    assert r.status == "success" and abs(r.u0[0]) <= 0.4
+    assert 0 < r.info.get("step_length", 1.0) <= 1.0
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [
+        {"levenberg_marquardt": -1.0},
+        {"levenberg_marquardt": float("nan")},
+        {"sqp_iters": 0},
+        {"sqp_iters": 1.5},
+        {"time_budget_us": 0.0},
+        {"time_budget_us": float("inf")},
+    ],
+)
+def test_robustness_options_are_validated(kw):
+    with pytest.raises(ValueError, match=next(iter(kw))):
+        RTISolver(pendubot_ocp(), codegen=False, **kw)

@@ -459,6 +459,10 @@ class OSQPDense(_OSQPPolishOnDemand):
         self._setup_settings = self._init_polish(settings)
         self._solver = None
 
+    def reset(self) -> None:
+        """Forget the warm start: the next solve sets OSQP up afresh (bit-identical replays)."""
+        self._solver = None
+
     def solve(self, H, f, A, lo, hi) -> QPOutput:
         """``lo <= (v, A v) <= hi`` (identity rows for the simple bounds)."""
         n = H.shape[0]
@@ -613,6 +617,10 @@ class OSQPSparse(_OSQPPolishOnDemand):
         self.q = np.zeros(nvar)
         self.row_g0 = row_g0
         self._x = None
+
+    def reset(self) -> None:
+        """Forget the warm start: the next solve sets OSQP up afresh (bit-identical replays)."""
+        self._solver = None
 
     def solve(self, M, H, g, C, v, He, ge, Ce, ve, dx0, lbdu, ubdu, lg, ug, zl, zu) -> QPOutput:
         """Solve the sparse QP for the stage blocks (see :mod:`nmpc_gym.nmpc.stages`).

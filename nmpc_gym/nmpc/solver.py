@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
-from nmpc_gym._validate import as_bool, as_finite_float, as_int, as_mapping, as_vector
 from nmpc_gym.nmpc.codegen import compile_function
 from nmpc_gym.nmpc.condensing import (
     CONDENSED_OUTPUTS,
@@ -79,6 +78,7 @@ class RTIStatus(str, Enum):
     QP_FAILED = "qp_failed"  # QP solver error / non-finite QP solution
     NAN_INPUT = "nan_input"  # x0 contained NaN or inf
     NAN_LINEARIZATION = "nan_linearization"  # non-finite sensitivities / QP data
+    DEADLINE = "deadline"  # step exceeded time_budget_us: previous plan's input applied
 
     def __str__(self) -> str:
         return self.value
@@ -154,6 +154,19 @@ class RTISolver:
             and soft constraints (``daqp_condensed`` with the C kernel, see
             :meth:`_riccati_active_set`); 0 solves the dense QP whenever an
             inequality is active.
+        levenberg_marquardt: ``lambda >= 0`` added to the diagonal of every
+            Gauss-Newton block (2.56)-(2.57) (stages and terminal): steps shorter and
+            turned towards the gradient far from the solution; the SQP fixed point is
+            unchanged. With ``condensing="casadi"`` the numpy condenser is used instead.
+        sqp_iters: Gauss-Newton SQP iterations per :meth:`step` (1 = the thesis'
+            RTI); the shift follows the last one. With ``time_budget_us`` another
+            iteration starts only if the one before fits in the remaining budget.
+        line_search: backtrack each step on the exact-penalty merit function
+            (:meth:`solve`'s ``line_search``) instead of the full step (2.5).
+        time_budget_us: deadline of one :meth:`step` in microseconds (``None``: none).
+            A step that ends later, or fails, applies the previous solution's stage-1
+            input (thesis sec. 7.5.4) with ``status == "deadline"`` (or the failure's
+            status) and ``fallback=True``; the new iterate is kept as warm start.
 
     Example:
         >>> from nmpc_gym.presets.pendubot import pendubot_ocp
@@ -172,14 +185,11 @@ class RTISolver:
         shift: bool = True,
         qp_options: dict[str, Any] | None = None,
         riccati_iters: int = 10,
+        levenberg_marquardt: float = 0.0,
+        sqp_iters: int = 1,
+        line_search: bool = False,
+        time_budget_us: float | None = None,
     ) -> None:
-        # issue 14: argument types first (TypeError), before anything is built
-        for key, val in (("qp_solver", qp_solver), ("condensing", condensing)):
-            if not isinstance(val, str):
-                raise TypeError(f"RTISolver.{key}: expected a string, got {val!r}")
-        codegen = as_bool("codegen", codegen, where="RTISolver")
-        shift = as_bool("shift", shift, where="RTISolver")
-        qp_options = as_mapping("qp_options", qp_options, where="RTISolver") or None
         if not isinstance(ocp, OCP):
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
         if qp_solver not in QP_SOLVERS:
@@ -193,6 +203,27 @@ class RTISolver:
             )
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
+        self.levenberg_marquardt = float(levenberg_marquardt)
+        if not (math.isfinite(self.levenberg_marquardt) and self.levenberg_marquardt >= 0):
+            raise ValueError(
+                "RTISolver.levenberg_marquardt: expected a number >= 0, "
+                f"got {levenberg_marquardt!r}"
+            )
+        if isinstance(sqp_iters, bool) or not isinstance(sqp_iters, (int, np.integer)):
+            raise ValueError(f"RTISolver.sqp_iters: expected an integer >= 1, got {sqp_iters!r}")
+        if not 1 <= int(sqp_iters) <= 1000:
+            raise ValueError(f"RTISolver.sqp_iters: expected 1..1000, got {sqp_iters!r}")
+        self.sqp_iters = int(sqp_iters)
+        self.line_search = bool(line_search)
+        if time_budget_us is not None:
+            time_budget_us = float(time_budget_us)
+            if not (math.isfinite(time_budget_us) and time_budget_us > 0):
+                raise ValueError(
+                    f"RTISolver.time_budget_us: expected a positive number, got {time_budget_us!r}"
+                )
+        self.time_budget_us = time_budget_us
+        if self.levenberg_marquardt > 0 and condensing == "casadi":
+            condensing = "numpy"  # the casadi condensing runs before LM could be added
         self.ocp = ocp
         self.qp_solver = choose_qp_solver(ocp) if qp_solver == "auto" else qp_solver
         self.condensed = self.qp_solver != "osqp_sparse"
@@ -214,7 +245,8 @@ class RTISolver:
             elif condensing == "c":
                 condensing = "numpy"
         if condensing == "auto":
-            condensing = "casadi" if ops <= SX_CONDENSING_LIMIT[bool(codegen)] else "numpy"
+            casadi_ok = ops <= SX_CONDENSING_LIMIT[bool(codegen)] and not self.levenberg_marquardt
+            condensing = "casadi" if casadi_ok else "numpy"
         self.condensing = condensing if self.condensed else "none"
         condenser = condense_sx(N, nx, nu, ng, ng_e) if self.condensing == "casadi" else None
         prep = build_prep(ocp, condenser)
@@ -436,9 +468,12 @@ class RTISolver:
         self._U[:] = u[:, None]
         self._prepared = False
         self._initialized = x0 is not None
-        backend_reset = getattr(self._backend, "reset", None)
-        if backend_reset is not None:
-            backend_reset()
+        # every warm start goes: the QP backend's (active sets, OSQP iterates) and the
+        # shortcut's guess, so a replay after reset() is bit-identical
+        self._backend.reset()
+        self._fast_miss = True
+        self._cond_ready = False
+        self.last_path = "none"
 
     def init_trajectory(self, X: Any, U: Any) -> None:
         """Initial guess from a given trajectory (e.g. a policy rollout).
@@ -562,6 +597,11 @@ class RTISolver:
         """Preparation phase (Algorithm 1, steps 1-5): returns its duration in microseconds."""
         t0 = time.perf_counter()
         self._prep.eval()
+        lm = self.levenberg_marquardt
+        if lm:  # Levenberg-Marquardt: H_k + lambda I, H_N + lambda I (before condensing)
+            iw, ix = np.arange(self.nx + self.nu), np.arange(self.nx)
+            self._H[:, iw, iw] += lm
+            self._He[ix, ix] += lm
         if self._cc is not None:
             self._ric_ok = self._fast and self._cc.riccati()
             # condense now unless the Riccati shortcut is expected to hit (it missed
@@ -619,28 +659,69 @@ class RTISolver:
         status, dx, dv, iters, tqp = self._qp_step(x0)
         if status != RTIStatus.SUCCESS:
             return self._fallback(status, t0, tqp, iters, shift)
+        alpha = 1.0
+        if self.line_search:
+            alpha = self._line_search(dx, dv, x0)
+            dx, dv = alpha * dx, alpha * dv
         res = self._apply(dx, dv, x0)
         res.qp_iter, res.sqp_iter, res.time_qp = iters, 1, tqp
+        if alpha != 1.0:
+            res.info["step_length"] = alpha
         self._finish(res, t0, shift)
         return res
 
     def step(self, x0: Any) -> RTIResult:
         """One RTI: :meth:`prepare` then :meth:`feedback` (times of both in the result)."""
         t0 = time.perf_counter()
-        if type(x0) is not np.ndarray or x0.dtype != np.float64:  # issue 14: types
-            x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.step")
         x0a = _as_state(x0, self.nx)
         if not self._initialized and np.all(np.isfinite(x0a)):
             self.reset(x0a)
-        tp = self.prepare()
-        res = self.feedback(x0a)
-        res.time_prep = tp
-        res.time_total = (time.perf_counter() - t0) * 1e6
-        return res
+        budget = self.time_budget_us
+        if self.sqp_iters == 1 and budget is None:  # the thesis' RTI (Algorithm 1)
+            tp = self.prepare()
+            res = self.feedback(x0a)
+            res.time_prep = tp
+            res.time_total = (time.perf_counter() - t0) * 1e6
+            return res
+        return self._step_budgeted(x0a, t0, budget)
 
-    #: Largest ``max_iter`` of :meth:`solve` (bounded work; 10000 Pendubot SQP iterations
-    #: take a few seconds).
-    MAX_SQP_ITER = 10_000
+    def _step_budgeted(self, x0: np.ndarray, t0: float, budget: float | None) -> RTIResult:
+        """:meth:`step` with ``sqp_iters`` SQP iterations and the deadline rule."""
+        u_prev = self._U[:, 0].copy()  # the previous solution's stage-1 input (shifted)
+        tp = tqp = 0.0
+        qi = 0
+        res: RTIResult | None = None
+        n = self.sqp_iters
+        for it in range(n):
+            t_it = time.perf_counter()
+            tp += self.prepare()
+            last = it == n - 1
+            r = self.feedback(x0, shift=False)
+            qi += r.qp_iter
+            tqp += r.time_qp
+            if r.fallback:  # a failure keeps the last good result (or this fallback)
+                res = r if res is None else res
+                break
+            res = r
+            res.sqp_iter = it + 1
+            now = (time.perf_counter() - t0) * 1e6
+            dt_it = (time.perf_counter() - t_it) * 1e6
+            if last or (budget is not None and now + dt_it > budget):
+                break
+        assert res is not None
+        if self.shift:
+            self._shift()
+        res.qp_iter, res.time_qp, res.time_prep = qi, tqp, tp
+        res.time_total = (time.perf_counter() - t0) * 1e6
+        res.time_feedback = res.time_total - tp
+        if res.fallback or (budget is not None and res.time_total > budget):
+            lb, ub = self.lbu[0], self.ubu[0]
+            u0 = np.clip(u_prev, lb, ub)
+            res.u0 = np.where(np.isfinite(u0), u0, np.clip(0.0, lb, ub))
+            if not res.fallback:
+                res.status = RTIStatus.DEADLINE
+                res.fallback = True
+        return res
 
     def solve(
         self, x0: Any, tol: float = 1e-10, max_iter: int = 200, line_search: bool = False
@@ -656,11 +737,6 @@ class RTISolver:
         below ``tol``; otherwise ``status == "max_iter"`` (the iterate is kept).
         """
         t0 = time.perf_counter()
-        # issue 14: bounded work and argument types (ValueError / TypeError naming them)
-        tol = as_finite_float("tol", tol, 0.0, 1e6, where="RTISolver.solve")
-        max_iter = as_int("max_iter", max_iter, 1, self.MAX_SQP_ITER, where="RTISolver.solve")
-        line_search = as_bool("line_search", line_search, where="RTISolver.solve")
-        x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.solve")
         x0 = _as_state(x0, self.nx)
         if not np.all(np.isfinite(x0)):
             return self._fallback(RTIStatus.NAN_INPUT, t0, 0.0, 0, False)
