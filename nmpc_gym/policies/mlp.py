@@ -475,12 +475,20 @@ class ReferencePolicy:
         interim = None
         if nw <= CASADI_MAX_WEIGHTS:
             interim = self.rollout_function(n_steps, dt, ns, "casadi")
-        can_compile = (
-            self.codegen
-            and nw <= COMPILE_MAX_WEIGHTS
-            and not _codegen.codegen_disabled()
-            and _codegen.compiler() is not None
-        )
+        can_compile = self.codegen and nw <= COMPILE_MAX_WEIGHTS
+        if can_compile and (_codegen.codegen_disabled() or _codegen.compiler() is None):
+            why = (
+                "compiling is disabled (NMPC_GYM_NO_CODEGEN=1)"
+                if _codegen.codegen_disabled()
+                else "no C compiler found"
+            )
+            warnings.warn(
+                f"nmpc_gym: no compiled rollout ({why}); using "
+                f"{'numpy' if interim is None else 'CasADi VM'}",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+            can_compile = False
         if not can_compile:
             self._sims[key] = interim
             return interim
@@ -508,7 +516,7 @@ class ReferencePolicy:
                 f"nmpc_gym: no compiled rollout ({job.error}); using "
                 f"{'numpy' if interim is None else 'CasADi VM'}",
                 RuntimeWarning,
-                stacklevel=4,
+                stacklevel=3,
             )
         self._sims[key] = fn
         return fn
