@@ -553,3 +553,105 @@ int forward(cond_args *a, const double *dx0, double *dx, double *du, double *row
 #endif
     return 0;
 }
+
+/* The unconstrained Riccati shortcut of one RTI in one call: forward sweep with the
+ * gains from dx0, then the check that the step meets every input bound
+ * (lbu - U <= du <= ubu - U) and every constraint row from row `skip` on
+ * (lg <= rows <= ug), all to `tol`, and that dx is finite. Returns 0 if the
+ * unconstrained step is the QP's solution, 1 otherwise (NaN fails the checks). */
+int shortcut(cond_args *a, const double *dx0, double *dx, double *du, double *rows,
+             const double *lbu, const double *ubu, const double *U, const double *lg,
+             const double *ug, double tol) {
+    forward(a, dx0, dx, du, rows, 1);
+    const long N = a->N;
+    const long nU = N * NU;
+    for (long i = 0; i < nU; ++i) {
+        const double d = du[i], u = U[i];
+        if (!(d >= lbu[i] - u - tol && d <= ubu[i] - u + tol)) return 1;
+    }
+    if (rows) {
+        const long nr = N * NG + NGE;
+        for (long r = a->skip; r < nr; ++r)
+            if (!(rows[r] >= lg[r] - tol && rows[r] <= ug[r] + tol)) return 1;
+    }
+    return all_finite(dx, (N + 1) * NX) ? 0 : 1;
+}
+
+/* The Riccati active-set solve of the QP (nmpc_gym RTISolver._riccati_active_set, which
+ * documents the method): soft sides with Z > 0 violated at the iterate are penalised
+ * rows (eliminated slacks), inputs beyond a bound are fixed at it and released when
+ * the cost-to-go gradient mu pulls them inside. Arrays:
+ *   ns2 soft sides: row (absolute row index), up (1 upper / 0 lower side), Z, z;
+ *   lbd, ubd: N nu step bounds (lbu - U, ubu - U); lg, ug: bounds of all rows;
+ *   hard: nh indices of the rows that must hold without slack;
+ *   fix (N nu int work), act (ns2 int work), s (ns2 out: the slacks).
+ * a->wr/qr/br/ufix/gop/mu must be bound (non-NULL). Returns the sweeps used (> 0) on
+ * success, 0 if not applicable (a pure-L1 or two-sided violation, a hard row violated,
+ * not settled within max_iter sweeps, a non-PD reduced Hessian, non-finite values). */
+int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *rows,
+               long ns2, const long *row, const int *up, const double *Z, const double *z,
+               const double *lbd, const double *ubd, const double *lg, const double *ug,
+               long nh, const long *hard, int *fix, int *act, double *s, int max_iter,
+               double tol) {
+    const long N = a->N;
+    const long nU = N * NU;
+    const long nr = N * NG + NGE;
+    double *wr = (double *)a->wr, *qr = (double *)a->qr, *br = (double *)a->br;
+    double *ufix = (double *)a->ufix;
+    /* start: the unconstrained step in du/rows (from shortcut()); violated inputs fixed */
+    for (long i = 0; i < nU; ++i)
+        fix[i] = du[i] < lbd[i] - tol ? -1 : (du[i] > ubd[i] + tol ? 1 : 0);
+    for (long j = 0; j < ns2; ++j) act[j] = -1; /* unknown */
+    int sweeps = 0, settled = 0, again = 1;
+    while (sweeps < max_iter) {
+        int changed = again;
+        for (long j = 0; j < ns2; ++j) {
+            const double r = rows[row[j]];
+            const double v = up[j] ? r - ug[row[j]] : lg[row[j]] - r;
+            s[j] = v;
+            const int aj = v > tol;
+            if (aj != act[j]) changed = 1;
+            act[j] = aj;
+        }
+        if (!changed) { settled = 1; break; }
+        for (long r = 0; r < nr; ++r) wr[r] = qr[r] = 0.0;
+        for (long j = 0; j < ns2; ++j) {
+            if (!act[j]) continue;
+            if (!(Z[j] > 0.0)) return 0;      /* pure L1: needs a slack column */
+            const long r = row[j];
+            if (wr[r] != 0.0) return 0;       /* both sides of one row */
+            wr[r] = Z[j];
+            qr[r] = up[j] ? z[j] : -z[j];
+            br[r] = up[j] ? ug[r] : lg[r];
+        }
+        for (long i = 0; i < nU; ++i) ufix[i] = fix[i] < 0 ? lbd[i] : (fix[i] > 0 ? ubd[i] : NAN);
+        if (riccati(a) != 0) return 0;
+        forward(a, dx0, dx, du, rows, 1);
+        ++sweeps;
+        /* inputs: release wrong-signed multipliers, fix new violations */
+        int fchanged = 0;
+        for (long i = 0; i < nU; ++i) {
+            const double m = a->mu[i];
+            int f = fix[i];
+            if (f > 0 && m > tol) f = 0;
+            else if (f < 0 && m < -tol) f = 0;
+            else if (f == 0 && du[i] < lbd[i] - tol) f = -1;
+            else if (f == 0 && du[i] > ubd[i] + tol) f = 1;
+            if (f != fix[i]) { fix[i] = f; fchanged = 1; }
+        }
+        again = fchanged; /* a new fixed set: sweep again */
+    }
+    if (!settled) return 0;
+    for (long i = 0; i < nU; ++i) {
+        if (fix[i] < 0) du[i] = lbd[i];      /* exact bound values (round-off) */
+        else if (fix[i] > 0) du[i] = ubd[i];
+        if (!(du[i] >= lbd[i] - tol && du[i] <= ubd[i] + tol)) return 0;
+    }
+    for (long h = 0; h < nh; ++h) {
+        const long r = hard[h];
+        if (!(rows[r] >= lg[r] - tol && rows[r] <= ug[r] + tol)) return 0;
+    }
+    if (!all_finite(dx, (N + 1) * NX) || !all_finite(du, nU)) return 0;
+    for (long j = 0; j < ns2; ++j) s[j] = act[j] ? s[j] : 0.0;
+    return sweeps;
+}

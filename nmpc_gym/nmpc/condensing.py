@@ -410,6 +410,100 @@ class CCondenser:
         rp = _ptr(rows) if rows is not None and rows.size else None
         return (self._ref, _ptr(dx0), _ptr(dx), _ptr(du), rp)
 
+    def shortcut_pointers(
+        self,
+        ptrs: tuple,
+        lbu: np.ndarray,
+        ubu: np.ndarray,
+        U: np.ndarray,
+        lg: np.ndarray,
+        ug: np.ndarray,
+        tol: float,
+    ) -> tuple:
+        """Bind the arrays of :meth:`shortcut` once (``ptrs`` from :meth:`forward_pointers`).
+
+        ``lbu, ubu, U`` are the ``N nu`` input bounds and inputs, ``lg, ug`` the bounds
+        of all ``N ng + ng_e`` rows (the first ``skip`` are not checked). The arrays
+        are read at every call (bound by address: keep them alive and in place).
+        """
+        nU, nr = self.N * self.nu, self.N * self.ng + self.ng_e
+        for arr, n in ((lbu, nU), (ubu, nU), (U, nU), (lg, nr), (ug, nr)):
+            if arr.size != n:
+                raise ValueError("CCondenser.shortcut: wrong sizes")
+        if not hasattr(self, "_shortcut"):
+            self._shortcut = self._lib.shortcut
+            self._shortcut.argtypes = [ctypes.c_void_p] * 10 + [ctypes.c_double]
+            self._shortcut.restype = ctypes.c_int
+        extra = tuple(_ptr(x) if x.size else None for x in (lbu, ubu, U, lg, ug))
+        return (*ptrs, *extra, float(tol))
+
+    def shortcut(self, sptrs: tuple) -> bool:
+        """Riccati forward sweep + bound/row/finiteness checks in one call: True if the
+        unconstrained step meets every bound and row (it is then the QP's solution)."""
+        return self._shortcut(*sptrs) == 0
+
+    def active_set_pointers(
+        self,
+        ptrs: tuple,
+        side_row: np.ndarray,
+        side_up: np.ndarray,
+        side_Z: np.ndarray,
+        side_z: np.ndarray,
+        lbd: np.ndarray,
+        ubd: np.ndarray,
+        lg: np.ndarray,
+        ug: np.ndarray,
+        hard: np.ndarray,
+        slacks: np.ndarray,
+        max_iter: int,
+        tol: float,
+    ) -> tuple:
+        """Bind the arrays of :meth:`active_set` once (``ptrs`` from :meth:`forward_pointers`).
+
+        ``side_*`` describe the ``ns2`` soft sides (absolute row, upper?, ``Z``, ``z``),
+        ``lbd, ubd`` the ``N nu`` step bounds, ``lg, ug`` the bounds of all rows, ``hard``
+        the rows without slack; ``slacks`` (``ns2``) receives the slacks.
+        """
+        self._as_keep = (
+            np.ascontiguousarray(side_row, dtype=np.int64),
+            np.ascontiguousarray(side_up, dtype=np.int32),
+            np.ascontiguousarray(side_Z, dtype=float),
+            np.ascontiguousarray(side_z, dtype=float),
+            np.ascontiguousarray(hard, dtype=np.int64),
+            np.zeros(self.N * self.nu, dtype=np.int32),
+            np.zeros(max(side_row.size, 1), dtype=np.int32),
+        )
+        row, up, Z, z, hd, fix, act = self._as_keep
+        if not hasattr(self, "_active_set"):
+            self._active_set = self._lib.active_set
+            vp, lg_, ci = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
+            self._active_set.argtypes = (
+                [vp] * 5 + [lg_] + [vp] * 8 + [lg_] + [vp] * 4 + [ci, ctypes.c_double]
+            )
+            self._active_set.restype = ctypes.c_int
+
+        def p(x: np.ndarray) -> int | None:
+            return x.ctypes.data if x.size else None
+
+        return (
+            *ptrs[:5],
+            int(row.size),
+            p(row), p(up), p(Z), p(z), _ptr(lbd), _ptr(ubd), _ptr(lg), _ptr(ug),
+            int(hd.size), p(hd), p(fix), p(act), p(slacks) if slacks.size else None,
+            int(max_iter), float(tol),
+        )  # fmt: skip
+
+    def active_set(self, aptrs: tuple) -> int:
+        """The Riccati active-set solve (see ``active_set`` in ``condense_kernel.c``):
+        sweeps used, 0 if it does not apply (then solve the dense QP)."""
+        a = self._args
+        a.wr, a.qr, a.br = _ptr(self.wr), _ptr(self.qr), _ptr(self.br)
+        a.ufix, a.gop, a.mu = _ptr(self.ufix), _ptr(self._gop), _ptr(self.mu)
+        try:
+            return int(self._active_set(*aptrs))
+        finally:
+            a.wr = a.qr = a.br = a.ufix = a.gop = a.mu = None
+
     def forward(self, ptrs: tuple, use_gain: bool) -> None:
         """``dx_{k+1} = A dx_k + B du_k + c_k``; ``use_gain``: ``du = K dx + kff`` (written)."""
         self._forward(*ptrs, 1 if use_gain else 0)

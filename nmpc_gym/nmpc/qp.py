@@ -63,6 +63,10 @@ class DAQPDense:
             :meth:`solve`); False hands every row to DAQP.
         max_rounds: cap on the working-set rounds of one call; the last round is
             the full QP.
+        slacks: ``"auto"`` (modes as in :meth:`solve`) or ``"columns"``: every soft
+            side a slack variable, the full QP of (2.58) as before issue 9 (with
+            ``screen=False``: the same QP as the condensed OSQP backend; for
+            comparisons).
     """
 
     name = "daqp"
@@ -76,6 +80,7 @@ class DAQPDense:
         soft: SoftRows | None = None,
         screen: bool = True,
         max_rounds: int = 20,
+        slacks: str = "auto",
     ) -> None:
         import daqp
 
@@ -86,6 +91,9 @@ class DAQPDense:
         self.soft = soft if soft is not None else SoftRows.empty()
         self.screen = bool(screen)
         self.max_rounds = max(int(max_rounds), 1)
+        if slacks not in ("auto", "columns"):
+            raise ValueError(f"DAQPDense.slacks: expected 'auto' or 'columns', got {slacks!r}")
+        self.slacks = slacks
         self._sense_u: np.ndarray | None = None  # (nU,) sense of the input bounds
         self._sense_r: np.ndarray | None = None  # (nr,) sense of all rows
         self._rows_prev: np.ndarray | None = None  # (nr,) rows active at the last call
@@ -140,16 +148,18 @@ class DAQPDense:
         lo_u, hi_u = lo[:nU], hi[:nU]
         lo_r, hi_r = lo[nU:], hi[nU:]
         tol = self.primal_tol
+        val = A @ guess if guess is not None and nr else None
         if self.screen and nr:
             rows = self._rows_prev.copy() if self.warm_start else np.zeros(nr, dtype=bool)
-            if guess is not None:
-                val = A @ guess
+            if val is not None:
                 rows |= (val > hi_r - tol) | (val < lo_r + tol)
         else:
             rows = np.ones(nr, dtype=bool)
         # mode per soft side (j < ns lower of soft row j, else upper of row j - ns):
         # 0 hard, 1 eliminated, 2 slack column
         mode = self._mode.copy() if self.warm_start else np.zeros(2 * ns, dtype=np.int8)
+        if self.slacks == "columns":
+            mode[:] = 2
         flips = np.zeros(2 * ns, dtype=np.int8)
         Zs = np.concatenate([sr.Zl, sr.Zu])
         zs = np.concatenate([sr.zl, sr.zu])
@@ -157,9 +167,14 @@ class DAQPDense:
         srow2 = np.concatenate([sr.rows, sr.rows])
         upper2 = np.arange(2 * ns) >= ns
         tol_z = zs + 1e-9 * (1.0 + zs)
-        if ns:  # a side without a finite bound is never violated: hard (inactive)
+        if ns:
             bnd2 = np.where(upper2, hi_r[srow2], lo_r[srow2])
-            mode[~np.isfinite(bnd2)] = 0
+            if guess is not None and self.slacks == "auto":
+                # sides the guess violates start with their slack (saves rounds)
+                vg = np.where(upper2, val[srow2] - bnd2, bnd2 - val[srow2])
+                new = (mode == 0) & (vg > tol)
+                mode[new] = np.where(can_elim[new], 1, 2)
+            mode[~np.isfinite(bnd2)] = 0  # a side without a finite bound: hard (inactive)
         iters = 0
         status, x, lam = "failed", None, None
         ridx = np.zeros(0, dtype=int)
@@ -176,8 +191,10 @@ class DAQPDense:
                 ridx, mode, H, f, A, lo_u, hi_u, lo_r, hi_r, Zs, zs, srow2, upper2
             )
             iters += it
-            if status == "infeasible" and (ridx.size < nr or np.any(mode != 2)):
-                rows[:] = True  # left-out rows / hard-treated soft sides may be the cause
+            if status != "success" and (ridx.size < nr or np.any(mode != 2)):
+                # left-out rows / hard-treated soft sides may make it infeasible, and a
+                # reduced QP can fail where the full one does not: the full QP once
+                rows[:] = True
                 mode[:] = 2
                 continue
             if status != "success":

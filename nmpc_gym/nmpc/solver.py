@@ -167,6 +167,8 @@ class RTISolver:
             A step that ends later, or fails, applies the previous solution's stage-1
             input (thesis sec. 7.5.4) with ``status == "deadline"`` (or the failure's
             status) and ``fallback=True``; the new iterate is kept as warm start.
+        c_glue: run the shortcut's forward sweep and checks in one compiled call
+            (``False``: the numpy checks of before, kept for ``bench rti --compare``).
 
     Example:
         >>> from nmpc_gym.presets.pendubot import pendubot_ocp
@@ -189,6 +191,7 @@ class RTISolver:
         sqp_iters: int = 1,
         line_search: bool = False,
         time_budget_us: float | None = None,
+        c_glue: bool = True,
     ) -> None:
         if not isinstance(ocp, OCP):
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
@@ -203,6 +206,7 @@ class RTISolver:
             )
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
+        self.c_glue = bool(c_glue)
         self.levenberg_marquardt = float(levenberg_marquardt)
         if not (math.isfinite(self.levenberg_marquardt) and self.levenberg_marquardt >= 0):
             raise ValueError(
@@ -411,6 +415,10 @@ class RTISolver:
             self._rowb = np.zeros(N * ng + ng_e)
             self._dvf = np.zeros(nU + 2 * nsr)  # fast-path step: slacks stay 0
             self._fwd = self._cc.forward_pointers(self._dx0, self._dxb, self._dub, self._rowb)
+            self._sfwd = self._cc.shortcut_pointers(
+                self._fwd, self._lbu_flat, self._ubu_flat, self._U_flat, self._lg, self._ug,
+                FAST_TOL,
+            )  # fmt: skip
             self._GxA, self._gcA = self._cc.Gx, self._cc.gc
             self._lbdu = np.zeros(nU)
             self._ubdu = np.zeros(nU)
@@ -429,6 +437,13 @@ class RTISolver:
         self._side_Z = np.concatenate([self._Zl, self._Zu])
         self._side_z = np.concatenate([self._zl, self._zu])
         self._hard_rows = np.setdiff1d(np.arange(nbx, N * ng + ng_e), ab)
+        if self._cc is not None:
+            self._side_s = np.zeros(max(2 * nsr, 1))
+            self._afwd = self._cc.active_set_pointers(
+                self._fwd, self._side_row, self._side_up, self._side_Z, self._side_z,
+                self._lbdu, self._ubdu, self._lg, self._ug, self._hard_rows,
+                self._side_s[: 2 * nsr], self._riccati_iters, FAST_TOL,
+            )  # fmt: skip
         #: how the last QP was solved: "shortcut" (unconstrained Riccati),
         #: "riccati_active_set", "qp" (dense condensed QP) or "none"
         self.last_path = "none"
@@ -783,31 +798,50 @@ class RTISolver:
         dx0 = self._dx0
         np.subtract(x0, self._X[:, 0], out=dx0)
         lbdu, ubdu = self._lbdu, self._ubdu
+        tqp0 = 0.0
+        if self._ric_ok and self.c_glue:
+            # forward sweep + every bound / row / finiteness check in one compiled call
+            t1 = time.perf_counter()
+            if cc.shortcut(self._sfwd):
+                self._fast_miss = False
+                self.last_path = "shortcut"
+                return RTIStatus.SUCCESS, self._dxb, self._dub, 0, (time.perf_counter() - t1) * 1e6
+            tqp0 = (time.perf_counter() - t1) * 1e6
         np.subtract(self._lbu_flat, self._U_flat, out=lbdu)
         np.subtract(self._ubu_flat, self._U_flat, out=ubdu)
-        tqp0 = 0.0
         if self._ric_ok:
             t1 = time.perf_counter()
-            cc.forward(self._fwd, True)
-            du = self._dub
-            ok = bool(np.all(du >= lbdu - FAST_TOL) and np.all(du <= ubdu + FAST_TOL))
-            if ok and self._rowb.size:
-                vals = self._rowb[self._rs]
-                ok = bool(
-                    np.all(vals >= self._lgA - FAST_TOL) and np.all(vals <= self._ugA + FAST_TOL)
-                )
-            if ok and _finite(du) and _finite(self._dxb):
-                self._fast_miss = False
-                self._dvf[:nU] = du
-                self._dvf[nU:] = 0.0
-                self.last_path = "shortcut"
-                return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, (time.perf_counter() - t1) * 1e6
-            if self._riccati_iters and self._riccati_active_set(lbdu, ubdu):
+            if not self.c_glue:  # the numpy checks (before issue 9), for comparisons
+                cc.forward(self._fwd, True)
+                du = self._dub
+                ok = bool(np.all(du >= lbdu - FAST_TOL) and np.all(du <= ubdu + FAST_TOL))
+                if ok and self._rowb.size:
+                    vals = self._rowb[self._rs]
+                    ok = bool(
+                        np.all(vals >= self._lgA - FAST_TOL)
+                        and np.all(vals <= self._ugA + FAST_TOL)
+                    )
+                if ok and _finite(du) and _finite(self._dxb):
+                    self._fast_miss = False
+                    self._dvf[:nU] = du
+                    self._dvf[nU:] = 0.0
+                    self.last_path = "shortcut"
+                    tq = (time.perf_counter() - t1) * 1e6
+                    return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, tq
+            if self._riccati_iters and (
+                cc.active_set(self._afwd) > 0
+                if self.c_glue
+                else self._riccati_active_set(lbdu, ubdu)
+            ):
+                if self.c_glue:
+                    dvf, nsr = self._dvf, self._nsr
+                    dvf[:nU] = self._dub
+                    dvf[nU:] = self._side_s[: 2 * nsr]
                 self._fast_miss = False
                 self.last_path = "riccati_active_set"
                 return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, (time.perf_counter() - t1) * 1e6
             self._fast_miss = True
-            tqp0 = (time.perf_counter() - t1) * 1e6
+            tqp0 += (time.perf_counter() - t1) * 1e6
         self.last_path = "qp"
         if not self._cond_ready:
             self._finite = cc.condense()
@@ -1055,11 +1089,11 @@ class RTISolver:
         dv = dv if slacks is None else slacks
         sl = np.zeros((N + 1, self._ns_max))
         su = np.zeros((N + 1, self._ns_max))
-        if nsr:
+        if nsr and dv.size > nU:  # (the shortcut's step has no slack entries: all zero)
             sl[self._soft_stage, self._soft_col] = np.maximum(dv[nU : nU + nsr], 0.0)
             su[self._soft_stage, self._soft_col] = np.maximum(dv[nU + nsr :], 0.0)
         self._prepared = False
-        u0 = np.clip(self._U[:, 0], self.lbu[0], self.ubu[0])
+        u0 = np.minimum(np.maximum(self._U[:, 0], self.lbu[0]), self.ubu[0])
         return RTIResult(
             u0=u0,
             x=self._X.T.copy(),
