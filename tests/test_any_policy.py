@@ -58,6 +58,8 @@ def _sb3(algo, normalized=True, net=(8, 8), **kw):
     cls = getattr(sb3, algo)
     env = make_train_env(PENDUBOT) if normalized else gym.make(PENDUBOT)
     extra = {"buffer_size": 100} if algo in ("TD3", "DDPG", "SAC") else {"n_steps": 8}
+    if algo == "PPO":
+        extra["batch_size"] = 8
     pk = {"net_arch": list(net), **kw.pop("policy_kwargs", {})}
     model = cls("MlpPolicy", env, policy_kwargs=pk, seed=0, device="cpu", **extra, **kw)
     _amplify(model)
