@@ -64,12 +64,15 @@ class ObstacleSet:
         radius: ``(M,)`` radii [m].
         active: ``(M,)`` which obstacles are present (a ball not thrown yet or landed is
             not); predictors return the active ones, in order.
+        ballistic: ``(M,)`` which obstacles are in free flight (gravity acts on them;
+            a static or actuated obstacle is not). Default: none.
     """
 
     centre: np.ndarray
     velocity: np.ndarray = field(default=None)  # type: ignore[assignment]
     radius: np.ndarray = field(default=None)  # type: ignore[assignment]
     active: np.ndarray = field(default=None)  # type: ignore[assignment]
+    ballistic: np.ndarray = field(default=None)  # type: ignore[assignment]
 
     def __post_init__(self) -> None:
         c = np.array(self.centre, dtype=float).reshape(-1, 3)
@@ -85,6 +88,11 @@ class ObstacleSet:
             np.ones(M, bool)
             if self.active is None
             else np.broadcast_to(self.active, (M,)).astype(bool)
+        )
+        self.ballistic = (
+            np.zeros(M, bool)
+            if self.ballistic is None
+            else np.broadcast_to(self.ballistic, (M,)).astype(bool)
         )
 
     def __len__(self) -> int:
@@ -102,6 +110,7 @@ class ObstacleSet:
             "velocity": self.velocity.tolist(),
             "radius": self.radius.tolist(),
             "active": self.active.tolist(),
+            "ballistic": self.ballistic.tolist(),
         }
 
 
@@ -123,7 +132,9 @@ class StaticPredictor:
 
 class BallisticPredictor:
     """Free flight under gravity from the current centre and velocity (sec. 6.4.3:
-    "the obstacle's movement between two shooting nodes is ballistic").
+    "the obstacle's movement between two shooting nodes is ballistic") for the
+    obstacles flagged ``ballistic``; the others move on with constant velocity (a
+    static sphere stays put).
 
     Args:
         g: gravitational acceleration [m/s^2] (read it from the model, ``params.g``).
@@ -137,7 +148,10 @@ class BallisticPredictor:
     def __call__(self, obstacles: ObstacleSet, times: Any) -> np.ndarray:
         ts = np.asarray(times, dtype=float).reshape(-1)
         a = obstacles.active
-        return ballistic(obstacles.centre[a], obstacles.velocity[a], ts, self.g)
+        out = ballistic(obstacles.centre[a], obstacles.velocity[a], ts, 0.0)
+        free = obstacles.ballistic[a]
+        out[:, free, 2] -= 0.5 * self.g * ts[:, None] ** 2
+        return out
 
 
 class CallablePredictor:

@@ -143,14 +143,21 @@ def test_max_incursion_sees_between_nodes() -> None:
 
 # ---------------------------------------------------------------------------- predictors
 def test_predictors() -> None:
-    obs = ObstacleSet([[0, 0, 1.0], [1, 1, 1.0]], [[1.0, 0, 2.0], [0, 0, 0]], 0.05, [True, False])
+    obs = ObstacleSet(
+        [[0, 0, 1.0], [1, 1, 1.0], [2, 0, 1.0]],
+        [[1.0, 0, 2.0], [0, 0, 0], [0, 0, 0]],
+        0.05,
+        active=[True, False, True],
+        ballistic=[True, True, False],
+    )
     ts = np.array([0.0, 0.1, 0.2])
     S = StaticPredictor()(obs, ts)
-    assert S.shape == (3, 1, 3) and np.all(S == [0, 0, 1.0])
+    assert S.shape == (3, 2, 3) and np.all(S[:, 0] == [0, 0, 1.0])
     B = BallisticPredictor(9.81)(obs, ts)
     np.testing.assert_allclose(B[2, 0], [0.2, 0.0, 1.0 + 0.4 - 0.5 * 9.81 * 0.04])
+    np.testing.assert_array_equal(B[:, 1], [[2, 0, 1.0]] * 3)  # not in free flight: stays
     C = CallablePredictor(lambda o, t: np.zeros((t.size, o.n_active, 3)))(obs, ts)
-    assert C.shape == (3, 1, 3)
+    assert C.shape == (3, 2, 3)
     with pytest.raises(ValueError, match="expected"):
         CallablePredictor(lambda o, t: np.zeros((2, 2)))(obs, ts)
     with pytest.raises(ValueError, match="g must"):
@@ -193,6 +200,24 @@ def test_balls_are_seeded_ballistic_and_replayable() -> None:
     # the balls aim at the reference
     aim_t = b["t_throw"] + 0.4
     assert np.isfinite(base.obstacles_at(aim_t).centre).all()
+
+
+def test_default_prediction_holds_the_spheres_and_drops_the_balls() -> None:
+    cons = ObstacleConstraints(lambda x: x[0:3], 6)
+    ts = 0.015 * np.arange(51)
+    env = gym.make("nmpc_gym/CrazyflieClutter-v0")
+    env.reset(seed=0)
+    P = obstacle_stage_params(cons)(env, ts).reshape(51, 6, 4)
+    np.testing.assert_allclose(P[-1, :, :3], env.unwrapped.obstacles.centre)
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0")
+    env.reset(seed=0)
+    b = env.unwrapped.scene["throws"][0]
+    for _ in range(round((b["t_throw"] + 0.05) / 0.015)):
+        env.step(env.unwrapped.u_hover)
+    base = env.unwrapped
+    P = obstacle_stage_params(ObstacleConstraints(lambda x: x[0:3], 2))(env, ts)
+    truth = base.obstacles_at(base.time + ts[-1]).centre[0]
+    np.testing.assert_allclose(P[-1, 0:3], truth, atol=1e-9)  # exact: ballistic
 
 
 def test_collision_terminates_and_is_reported() -> None:

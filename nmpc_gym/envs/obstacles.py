@@ -107,7 +107,10 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
     def obstacles(self) -> ObstacleSet:
         """The obstacles now (a copy): centres, velocities, radii, which are present."""
         o = self._obs_set
-        return ObstacleSet(o.centre.copy(), o.velocity.copy(), o.radius.copy(), o.active.copy())
+        return ObstacleSet(
+            o.centre.copy(), o.velocity.copy(), o.radius.copy(), o.active.copy(),
+            o.ballistic.copy(),
+        )  # fmt: skip
 
     @property
     def scene(self) -> dict[str, Any]:
@@ -177,6 +180,7 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
             "velocity": o.velocity.copy(),
             "radius": o.radius.copy(),
             "active": o.active.copy(),
+            "ballistic": o.ballistic.copy(),
         }
         info["obstacle_distance"] = dist.copy()
         info["clearance"] = gap
@@ -252,7 +256,8 @@ class CrazyflieBallsEnv(CrazyflieObstacleEnv):
     ## Info
     Those of ``CrazyflieEnv`` and: ``obstacles`` (a dict of arrays, the fields of
     :class:`~nmpc_gym.obstacles.ObstacleSet`, which ``env.unwrapped.obstacles`` returns:
-    ``centre (M, 3)`` m, ``velocity (M, 3)`` m/s, ``radius (M,)`` m, ``active (M,)``),
+    ``centre (M, 3)`` m, ``velocity (M, 3)`` m/s, ``radius (M,)`` m, ``active (M,)``,
+    ``ballistic (M,)``: in free flight, True for the balls),
     ``obstacle_distance`` (``(M,)`` centre-to-centre distance [m], ``inf`` for an
     absent ball; compare with a controller's ``d_C``), ``clearance`` (``(M,)`` surface
     gap ``distance - radius - vehicle_radius`` [m], negative = collision),
@@ -371,7 +376,7 @@ class CrazyflieBallsEnv(CrazyflieObstacleEnv):
             centre[j] = ballistic(o, v, tau, self.g)
             vel[j] = v - np.array([0.0, 0.0, self.g * tau])
             active[j] = centre[j, 2] >= r
-        return ObstacleSet(centre, vel, np.full(M, r), active)
+        return ObstacleSet(centre, vel, np.full(M, r), active, np.ones(M, bool))
 
 
 # ============================================================================= clutter

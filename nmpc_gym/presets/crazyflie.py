@@ -37,6 +37,7 @@ __all__ = [
     "crazyflie_ocp",
     "crazyflie_weights",
     "obstacle_constraints",
+    "obstacle_filter",
     "obstacle_ocp",
     "obstacle_ocp_options",
     "obstacle_reference",
@@ -657,3 +658,78 @@ def obstacle_stage_params(
         return constraints.stage_params(fn(obs, ts), ts.size)
 
     return stage_params
+
+
+def obstacle_filter(
+    env: Any,
+    formulation: str = "lcl",
+    capacity: int | None = None,
+    predictor: Any = None,
+    *,
+    mode: str = "reference",
+    limits: FlightLimits | bool | None = None,
+    clearance: float = OBSTACLE_CLEARANCE,
+    overflow: str = "nearest",
+    **options: Any,
+) -> tuple[OCP, Any]:
+    """The safety filter's OCP among the obstacles of ``env`` and its ``stage_params``.
+
+    ``NMPCSafetyFilter(env, ocp=ocp, stage_params=stage_params)`` then keeps the
+    Crazyflie ``clearance`` (``d_C``, 0.2 m) away from every obstacle centre, whatever
+    the policy proposes, within the flight envelope of the filter preset. The OCP is
+    the preset's filter OCP (:class:`CrazyfliePreset`: ``N = 20`` intervals of the env's
+    period with its ERK4 sub-steps, ``mode``, the envelope ``limits`` with the env's
+    arena as geofence) with the soft obstacle rows (6.3e-f) of ``formulation``
+    stacked under the envelope's rows (L1 penalties (6.5), on every stage incl. the
+    terminal one).
+
+    Args:
+        env: an obstacle env (``nmpc_gym/CrazyflieBalls-v0``, ``CrazyflieClutter-v0``) or
+            a wrapper of one.
+        formulation: ``"lcl"`` (6.1) or ``"squared"`` (6.2).
+        capacity: obstacle slots (default: the env's ``n_balls`` / ``n_spheres``).
+        predictor: obstacle predictor for :func:`obstacle_stage_params` (default:
+            ballistic with the model's gravity).
+        mode: ``"reference"`` (track a policy's rollout) or ``"action"``.
+        limits: the flight envelope (``None``: the preset's; ``False``: none).
+        overflow: more obstacles than slots: ``"nearest"`` (default) or ``"raise"``.
+        **options: further :class:`~nmpc_gym.nmpc.OCP` options (``N``, weights, ...).
+    """
+    base = env.unwrapped
+    dt, substeps, model = _env_parts(env)
+    if capacity is None:
+        capacity = int(getattr(base, "n_balls", getattr(base, "n_spheres", 2)) or 1)
+    cons = obstacle_constraints(capacity, formulation, clearance)
+    preset = CrazyfliePreset()
+    opts: dict[str, Any] = {}
+    env_h = None
+    if limits is not False:
+        env_limits = (preset.limits if limits in (None, True) else limits).with_arena(
+            preset.env_options(base).get("arena")
+        )
+        opts = flight_limit_options(
+            model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
+        )
+        env_h = opts.pop("con_h_expr")
+    obs = cons.ocp_options(terminal=True)
+    nb = len(opts.get("idxsbx", []))
+    n_env_h = len(opts.get("lh", []))
+    merged = dict(opts)
+    merged["n_p"] = cons.n_p
+    merged["con_h_expr"] = (
+        cons.h if env_h is None else (lambda x, u, p: ca.vertcat(env_h(x, u, p), cons.h(x, u, p)))
+    )
+    merged["lh"] = np.concatenate([opts.get("lh", []), obs["lh"]])
+    merged["uh"] = np.concatenate([opts.get("uh", []), obs["uh"]])
+    merged["idxsh"] = np.concatenate([opts.get("idxsh", []), n_env_h + obs["idxsh"]]).astype(int)
+    for key in ("Zl", "Zu", "zl", "zu"):
+        merged[key] = np.concatenate([opts.get(key, np.zeros(nb)), obs[key]])
+        merged[key + "_e"] = np.concatenate([opts.get(key + "_e", np.zeros(nb)), obs[key + "_e"]])
+    for key in ("con_h_expr_e", "lh_e", "uh_e", "idxsh_e"):
+        merged[key] = obs[key]
+    merged["name"] = f"crazyflie_filter_obstacles_{formulation}"
+    merged.update(options)
+    N = int(merged.pop("N", preset.N))
+    merged.setdefault("p", cons.stage_params(np.zeros((0, 3)), N + 1))
+    ocp = preset.ocp(model, dt=dt, steps=substeps, N=N, mode=mode, limits=False, **merged)
+    return ocp, obstacle_stage_params(cons, predictor, overflow)
