@@ -108,9 +108,10 @@ def _full_slack_qp(H, f, A, lo, hi, soft: SoftRows):
     return out
 
 
+@pytest.mark.parametrize("screen", [True, False])
 @pytest.mark.parametrize("kind", ["l2", "l1", "mixed"])
 @pytest.mark.parametrize("seed", range(6))
-def test_daqp_working_sets_equal_the_full_slack_qp(kind, seed):
+def test_daqp_working_sets_equal_the_full_slack_qp(kind, seed, screen):
     """Slack elimination / slack columns on demand / row screening give the full
     slack QP's solution, cold and warm (a perturbed second QP), in 1..max_rounds rounds."""
     rng = np.random.default_rng(seed)
@@ -127,7 +128,7 @@ def test_daqp_working_sets_equal_the_full_slack_qp(kind, seed):
         kind
     ]
     soft = SoftRows(soft_rows, Z, Z * 1.5, z, z * 0.5, reg=1e-6)
-    solver = DAQPDense(soft=soft)
+    solver = DAQPDense(soft=soft, screen=screen)
     for trial in range(2):
         f = rng.normal(size=nU) * 8
         lo = np.concatenate([np.full(nU, -3.0), -rng.uniform(0.5, 2, nr)])

@@ -47,6 +47,7 @@ def daqp_available() -> bool:
 
 
 _DAQP_STATUS = {1: "success", 2: "success", -1: "infeasible", -4: "max_iter"}
+_DAQP_CYCLING = -2
 
 
 class DAQPDense:
@@ -60,7 +61,10 @@ class DAQPDense:
             backend solves the soft-constrained QP (2.58) in the inputs only and adds
             slack columns **on demand** (see :meth:`solve`).
         screen: solve with a working set of the constraint rows (exact, see
-            :meth:`solve`); False hands every row to DAQP.
+            :meth:`solve`); False hands every row to DAQP; ``"auto"`` screens when
+            there are more than twice as many rows as inputs (measured: on the
+            cart-pole with hard limits at N = 40, 80 rows and 40 inputs, screening
+            needed a second round on 70 % of the QP steps and was 1.3x slower).
         max_rounds: cap on the working-set rounds of one call; the last round is
             the full QP.
         slacks: ``"auto"`` (modes as in :meth:`solve`) or ``"columns"``: every soft
@@ -78,7 +82,7 @@ class DAQPDense:
         dual_tol: float = 1e-12,
         warm_start: bool = True,
         soft: SoftRows | None = None,
-        screen: bool = True,
+        screen: bool | str = "auto",
         max_rounds: int = 20,
         slacks: str = "auto",
     ) -> None:
@@ -89,7 +93,9 @@ class DAQPDense:
         self.primal_tol = float(primal_tol)
         self.warm_start = bool(warm_start)
         self.soft = soft if soft is not None else SoftRows.empty()
-        self.screen = bool(screen)
+        if screen not in (True, False, "auto"):
+            raise ValueError(f"DAQPDense.screen: expected True, False or 'auto', got {screen!r}")
+        self.screen = screen
         self.max_rounds = max(int(max_rounds), 1)
         if slacks not in ("auto", "columns"):
             raise ValueError(f"DAQPDense.slacks: expected 'auto' or 'columns', got {slacks!r}")
@@ -149,7 +155,8 @@ class DAQPDense:
         lo_r, hi_r = lo[nU:], hi[nU:]
         tol = self.primal_tol
         val = A @ guess if guess is not None and nr else None
-        if self.screen and nr:
+        screen = self.screen if self.screen != "auto" else nr > 2 * nU
+        if screen and nr:
             rows = self._rows_prev.copy() if self.warm_start else np.zeros(nr, dtype=bool)
             if val is not None:
                 rows |= (val > hi_r - tol) | (val < lo_r + tol)
@@ -351,15 +358,49 @@ class DAQPDense:
     def _solve(self, H, f, A, lo, hi, sense):
         try:
             x, _, flag, info = self._daqp.solve(H, f, A, hi, lo, sense.copy(), **self._opts)
+            if int(flag) == _DAQP_CYCLING:
+                # near-singular H (the tiny curvature of pure-L1 slacks): DAQP's proximal
+                # point iterations solve the same QP without cycling
+                it = int(info["iterations"])
+                x, _, flag, info = self._daqp.solve(
+                    H, f, A, hi, lo, np.zeros_like(sense), eps_prox=1e-6, **self._opts
+                )
+                info = {**info, "iterations": int(info["iterations"]) + it}
         except Exception:  # never let a solver exception escape into a control loop
             return ("failed", None, 0, None)
         status = _DAQP_STATUS.get(int(flag), "failed")
         x = np.array(x)
+        if status == "failed" and int(flag) > 0 and _kkt_ok(H, f, A, lo, hi, x, info):
+            status = "success"  # other positive exit flags: accepted if the KKT point checks
         if status == "success" and not np.all(np.isfinite(x)):
             status = "failed"  # (seen after an inconsistent warm start: retried cold)
         if status != "success":
             return (status, None, int(info["iterations"]), None)
         return (status, x, int(info["iterations"]), np.array(info["lam"]))
+
+
+def _kkt_ok(H, f, A, lo, hi, x, info, tol: float = 1e-6) -> bool:
+    """KKT check of a DAQP result (stationarity, primal feasibility, multiplier signs)."""
+    try:
+        x = np.asarray(x, dtype=float)
+        lam = np.asarray(info["lam"], dtype=float)
+    except (KeyError, TypeError, ValueError):
+        return False
+    n = x.size
+    if lam.size != hi.size or not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam))):
+        return False
+    z = np.concatenate([x, A @ x]) if A.size else x
+    scale = 1.0 + float(np.abs(z).max(initial=0.0))
+    if np.any(z < lo - tol * scale) or np.any(z > hi + tol * scale):
+        return False
+    grad = H @ x + f + lam[:n] + (A.T @ lam[n:] if A.size else 0.0)
+    gscale = 1.0 + float(np.abs(H @ x + f).max(initial=0.0))
+    if np.abs(grad).max(initial=0.0) > tol * gscale:
+        return False
+    # an upper multiplier (> 0) needs an active upper side, a lower one an active lower side
+    up_bad = (lam > tol) & (z < hi - tol * scale)
+    lo_bad = (lam < -tol) & (z > lo + tol * scale)
+    return not bool(np.any(up_bad | lo_bad))
 
 
 @dataclass

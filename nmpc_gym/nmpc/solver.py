@@ -50,6 +50,10 @@ from nmpc_gym.nmpc.stages import PREP_OUTPUTS, build_prep
 
 __all__ = ["QP_SOLVERS", "RTIResult", "RTISolver", "RTIStatus", "choose_qp_solver"]
 
+#: QP backends. ``osqp_sparse`` (ADMM on the sparse QP (2.58)) is unsuitable for the
+#: Crazyflie at N = 50: warm-started from the shifted solution it still needs up to
+#: thousands of iterations on some steps (p99 ~57 ms, max ~280 ms, issue 9); with
+#: ``time_budget_us`` its ``time_limit`` is the budget (late steps fall back).
 QP_SOLVERS = ("auto", "daqp_condensed", "osqp_condensed", "osqp_sparse")
 
 #: Largest condensing (multiply-adds, :func:`sx_condensing_ops`) done inside the CasADi
@@ -342,6 +346,10 @@ class RTISolver:
 
         # -- QP backend ----------------------------------------------------------------------
         qp_options = dict(qp_options or {})
+        if time_budget_us is not None and self.qp_solver.startswith("osqp"):
+            # OSQP's ADMM tail (thousands of iterations on some Crazyflie N = 50 QPs) is
+            # cut at the step's budget; the step then reports max_iter and falls back
+            qp_options.setdefault("time_limit", time_budget_us * 1e-6)
         if self.qp_solver == "osqp_sparse":
             self._backend: Any = OSQPSparse(
                 N,
