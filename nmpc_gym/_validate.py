@@ -99,7 +99,7 @@ def as_finite_float(
         raise ValueError(
             f"{_prefix(where)}{name} must be a finite number in {rng}, got {_short(value)}"
         )
-    return v
+    return v + 0.0  # -0.0 -> 0.0
 
 
 def as_int(name: str, value: Any, lo: int, hi: int, *, where: str = "") -> int:

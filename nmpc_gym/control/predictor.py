@@ -101,11 +101,13 @@ class StatePredictor:
         substeps = as_int("substeps", substeps, 1, MAX_SUBSTEPS, where=where)
         rtt_cap = MAX_RTT_PERIODS * dt
         if max_rtt is None:
-            rtt = as_finite_float("rtt", rtt, 0.0, rtt_cap, where=where)
+            rtt = as_finite_float(
+                "rtt", rtt, 0.0, rtt_cap, where=f"{where} (<= {MAX_RTT_PERIODS} periods, dt={dt:g})"
+            )
             max_rtt = min(max(4 * rtt, 10 * dt), rtt_cap)
         else:
             max_rtt = as_finite_float("max_rtt", max_rtt, 0.0, rtt_cap, where=where)
-            rtt = as_finite_float("rtt", rtt, 0.0, max_rtt, where=where)
+            rtt = as_finite_float("rtt", rtt, 0.0, max_rtt, where=f"{where} (max_rtt={max_rtt:g})")
         clip = as_bool("clip", clip, where=where)
         if u_init is None:
             u_init = model.equilibrium()[1]

@@ -75,6 +75,8 @@ class QuadrotorEnv(ModelEnv):
     ROTOR_LAYOUT: ClassVar[np.ndarray]
     #: Number of attitude entries (quaternion: 4; sin/cos of Euler angles: 6).
     N_ATT_OBS: ClassVar[int]
+    #: Parameters that set the stiffest mode (named when the ERK4 sub-step is unstable).
+    STIFF_PARAMS: ClassVar[tuple[str, ...]] = ()
 
     def __init__(
         self,
@@ -194,8 +196,9 @@ class QuadrotorEnv(ModelEnv):
         if h > h_max:
             raise ValueError(
                 f"{type(self).__name__}: ERK4 sub-step dt/substeps = {h:.4g} s is unstable for "
-                f"this plant (largest stable sub-step {h_max:.4g} s); use at least "
-                f"substeps={math.ceil(self.dt / h_max)}"
+                f"this plant (largest stable sub-step {h_max:.4g} s, set by its parameters "
+                f"{self.STIFF_PARAMS}); use at least substeps={math.ceil(self.dt / h_max)} "
+                f"or a less stiff plant"
             )
 
     def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
@@ -482,6 +485,7 @@ class CrazyflieEnv(QuadrotorEnv):
     DEFAULT_SUBSTEPS = 3
     DEFAULT_MAX_TILT = math.pi / 2
     N_ATT_OBS = 4
+    STIFF_PARAMS = ("quat_gain",)
     # Rotor positions / l from the moments of eq. (3.27): M_x = sum y_i F_i, M_y = -sum x_i F_i.
     ROTOR_LAYOUT = np.array(
         [[1.0, -1.0, 0.0], [-1.0, -1.0, 0.0], [-1.0, 1.0, 0.0], [1.0, 1.0, 0.0]]
@@ -570,6 +574,7 @@ class MikroKopterEnv(QuadrotorEnv):
     DEFAULT_SUBSTEPS = 3
     DEFAULT_MAX_TILT = math.radians(85.0)
     N_ATT_OBS = 6
+    STIFF_PARAMS = ("J_m", "C_D", "D", "omega_max")
     _n_rotor_obs = 4
     # Rotor positions / l from the moments of eq. (3.28): rotor 1 on +x, 2 on +y, 3 on -x, 4 on -y.
     ROTOR_LAYOUT = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

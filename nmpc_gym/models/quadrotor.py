@@ -21,6 +21,7 @@ Attitude conventions (resolved from the seed, tested in ``tests/test_models.py``
 
 from __future__ import annotations
 
+import math
 from abc import abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
@@ -384,6 +385,13 @@ class MikroKopterParams:
                 "omega_max",
             ),
         )  # fmt: skip
+        hover = math.sqrt(self.m * self.g / (4 * self.C_T))
+        if hover > MikroKopter.STATE_RANGE[12][1]:
+            raise ValueError(
+                f"MikroKopterParams: the hover speed sqrt(m g / (4 C_T)) = {hover:.4g} kHz is "
+                f"beyond the model's valid rotor range ({MikroKopter.STATE_RANGE[12][1]:g} kHz): "
+                f"check m = {self.m:g}, g = {self.g:g}, C_T = {self.C_T:g}"
+            )
 
 
 class MikroKopter(Quadrotor):

@@ -18,6 +18,7 @@ with ``0.5 Zl sl^2 + zl sl + 0.5 Zu su^2 + zu su`` (thesis eq. (2.58)); ``Z`` is
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from typing import Any
 
@@ -25,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._validate import as_int
-from nmpc_gym.models.base import MAX_SUBSTEPS, Model, erk4
+from nmpc_gym.models.base import MAX_DT, MAX_SUBSTEPS, Model, erk4
 
 __all__ = ["OCP"]
 
@@ -39,6 +40,9 @@ _OPTIONS = (
 
 #: Options that are sizes, with their upper bounds (issue 14: bounded work).
 _SIZES = {"N": 10_000, "steps": MAX_SUBSTEPS, "n_p": 100_000}
+#: Largest |finite entry| of a numeric option (weights, references, bounds, parameters):
+#: the QP data stay far from overflow.
+_MAX_ENTRY = 1e12
 
 
 class OCP:
@@ -97,8 +101,33 @@ class OCP:
         for key, hi in _SIZES.items():
             if key in options:
                 as_int(f"OCP.{key}", options[key], 1 if key != "n_p" else 0, hi)
+        for key, val in options.items():
+            if key in _SIZES or key == "name" or "expr" in key or key.startswith("idx"):
+                continue
+            if isinstance(val, complex | np.complexfloating) or (
+                isinstance(val, np.ndarray) and val.dtype.kind == "c"
+            ):
+                raise TypeError(f"OCP.{key}: expected real numbers, got {val!r}")
+            try:
+                arr = np.asarray(val, dtype=float)
+            except OverflowError as exc:
+                raise ValueError(f"OCP.{key}: an entry is too large for a float") from exc
+            except (TypeError, ValueError):
+                continue  # the field's own check below names what was expected
+            big = np.abs(arr[np.isfinite(arr)])
+            limit = MAX_DT if key == "dt" else _MAX_ENTRY
+            if big.size and float(big.max()) > limit:
+                raise ValueError(
+                    f"OCP.{key}: finite entries must be within +-{limit:g} (inf for no bound), "
+                    f"got {float(big.max()):g}"
+                )
         if "name" in options and not isinstance(options["name"], str):
             raise TypeError(f"OCP.name: expected a string, got {options['name']!r}")
+        if "name" in options and not re.fullmatch(r"[A-Za-z](?:_?[A-Za-z0-9])*", options["name"]):
+            raise ValueError(
+                "OCP.name: expected a C identifier (an ASCII letter, then letters, digits and "
+                f"single underscores), got {options['name']!r}"
+            )
         self.model = model
         default_name = model.name() if isinstance(model, ca.Function) else model.name
         self.name = str(options.get("name", default_name))
