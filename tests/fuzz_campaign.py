@@ -41,6 +41,7 @@ CLASSES = {
     "3": "wrong exception type",
     "4": "unhelpful message",
     "5": "late rejection",
+    "5-eval": "(callable rejected at the bad evaluation)",
     "6": "unbounded work (timeout)",
     "7": "applied action outside the float32 space",
     "crash": "process died",
@@ -350,6 +351,8 @@ def case_filter(rng: np.random.Generator) -> tuple[str, Any]:
             names = ("state", "options")
 
     def follow(f: Any, res: Result) -> None:
+        if kind == 0:  # a new filter: an episode starts with reset
+            f.reset(seed=0)
         u0 = nominal_action(f)
         m = f.unwrapped.model
         for _ in range(10):
@@ -727,7 +730,7 @@ def case_reference(rng: np.random.Generator) -> tuple[str, Any]:
     from nmpc_gym.presets.crazyflie import PositionLQR
 
     val: Any = pick(rng, [
-        (0, 0), (math.nan, 0, 1), (1e300, 0, 1), "abc", None, lambda t: (0.0, 0.0, 1.0 / (1.0 - t)),
+        (0, 0), (math.nan, 0, 1), (1e300, 0, 1), "abc", None, lambda t: (0.0, 0.0, 1.0 / (1.0 - t) if t < 1.0 else math.inf),
         lambda t: (0.0, 0.0, math.nan if t > 0.1 else 1.0), lambda t: "x", np.zeros((5, 3)) + 1e300,
         lambda t: (0, 0, 1e300 * (t + 1)), np.ones((0, 3)), np.full((4, 3), math.inf),
     ])  # fmt: skip
@@ -794,7 +797,10 @@ def run_case(entry: str, seed: int, index: int) -> tuple[list[str], str, str]:
     try:
         follow(obj, res)
     except (ValueError, TypeError) as exc:
-        res.classes.append("5")
+        # a callable (reference) cannot be validated ahead: rejected at the evaluation
+        # that produced the bad value (the earliest possible point) is counted apart
+        at_eval = re.search(r"reference\([0-9.e+-]+\)", str(exc)) is not None
+        res.classes.append("5-eval" if at_eval else "5")
         res.note += f" later {type(exc).__name__}: {str(exc)[:100]}"
     except Exception as exc:
         res.classes.append("3")
