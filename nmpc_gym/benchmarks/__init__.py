@@ -7,7 +7,9 @@ ratio against a baseline measured in the same process:
   baseline: a converged IPOPT solve of the same OCP;
 * ``envs`` — env steps per second, baseline: Gymnasium's Acrobot-v1;
 * ``rollout`` — reference-policy rollouts (numpy, CasADi, compiled), baseline: SB3 ``predict``;
-* ``filter`` — the safety filter over adversarial proposals, baseline: the raw env.
+* ``filter`` — the safety filter over adversarial proposals, baseline: the raw env;
+* ``soak`` — 1e6 env steps and 1e5 filter steps (RSS sampled, steps/s, outputs checked)
+  and a cross-process determinism check (hashes of seeded trajectories).
 
 Importing this package (or ``nmpc-gym --help``) loads none of them.
 """
@@ -22,4 +24,5 @@ BENCHMARKS: dict[str, str] = {
     "envs": "env steps per second (gym.make-wrapped) vs Gymnasium's Acrobot-v1",
     "rollout": "reference-policy rollout time (numpy/CasADi/compiled) vs SB3 predict",
     "filter": "safety filter over adversarial proposals: limit excess, crashes, loop time",
+    "soak": "1e6 env + 1e5 filter steps: RSS, steps/s, finite outputs; cross-process determinism",
 }
