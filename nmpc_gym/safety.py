@@ -118,7 +118,10 @@ class SafetyFilter:
             interval. With ``warm_start="shift"`` the previous solution is shifted by it.
         policy: a reference policy on raw states (:class:`~nmpc_gym.protocols.StatePolicy`,
             e.g. from :func:`nmpc_gym.policies.as_policy`); ``None``: action filter only.
-        warm_start: ``"reference"`` (initialise each RTI at the rollout, default) or
+        warm_start: ``"reference"`` (initialise each RTI at the rollout, default),
+            ``"auto"`` (at the rollout when it satisfies every constraint -- then it *is*
+            the solution and passes exactly -- else at the shifted previous solution, a
+            safe plan; the action filter's default) or
             ``"shift"`` (the shifted previous solution, thesis sec. 2.5).
         qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
         tol: ``|applied - proposed|`` above this counts as modified.
@@ -151,9 +154,10 @@ class SafetyFilter:
                 f"SafetyFilter: OCP has nx={ocp.nx}, nu={ocp.nu}; "
                 f"the model has nx={model.nx}, nu={model.nu}"
             )
-        if warm_start not in ("reference", "shift"):
+        if warm_start not in ("reference", "shift", "auto"):
             raise ValueError(
-                f"SafetyFilter: warm_start must be 'reference' or 'shift', got {warm_start!r}"
+                "SafetyFilter: warm_start must be 'reference', 'shift' or 'auto', "
+                f"got {warm_start!r}"
             )
         if policy is not None and not isinstance(policy, StatePolicy):
             raise TypeError(
@@ -173,7 +177,9 @@ class SafetyFilter:
         # The solver's own shift drops one shooting node: the right warm start only when
         # the filter runs once per shooting interval. Otherwise the filter shifts the
         # previous solution by its period itself (interpolating states).
-        self._solver_shift = warm_start == "shift" and self._uniform and abs(h[0] - period) < 1e-12
+        self._solver_shift = (
+            warm_start in ("shift", "auto") and self._uniform and abs(h[0] - period) < 1e-12
+        )
         self.solver = RTISolver(
             ocp, qp_solver=qp_solver, codegen=codegen, shift=self._solver_shift,
             qp_options=qp_options,
@@ -327,7 +333,11 @@ class SafetyFilter:
             self._yref[:, :nx] = self._X[:-1]
             self._yref[:, nx:] = self._U
             self.solver.set_reference(self._yref, self._X[-1])
-            if self.warm_start == "reference" or not self._initialised:
+            if (
+                self.warm_start == "reference"
+                or not self._initialised
+                or (self.warm_start == "auto" and self._reference_feasible())
+            ):
                 self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
                 self._initialised = True
         else:  # a broken state estimate: the solver falls back (status "nan_input")
@@ -336,7 +346,7 @@ class SafetyFilter:
                 self._U[0] = a
         res = self.solver.step(x)
         self.last_result = res
-        if self.warm_start == "shift" and not self._solver_shift:
+        if self.warm_start in ("shift", "auto") and not self._solver_shift:
             self._shift_by_period(res)
         applied = np.clip(res.u0, self._lbu, self._ubu)
         fallback = bool(res.fallback)
@@ -477,6 +487,19 @@ class SafetyFilter:
             Xw[:, i] = np.interp(tq, t, res.x[:, i])
         k = np.minimum(np.searchsorted(t, tq[:-1], side="right") - 1, self.ocp.N - 1)
         self.solver.init_trajectory(Xw, res.u[k])
+
+    def _reference_feasible(self) -> bool:
+        """Whether the current reference satisfies the state bounds and the nonlinear
+        constraints on stages ``1..N`` (input bounds hold: the reference is saturated)."""
+        if self._predicted_violation(self._X) > 0.0:
+            return False
+        if self._h_fun is None:
+            return True
+        for k in range(1, self.ocp.N):
+            h = self._h_fun(self._X[k], self._U[k], self._last_p)[0].ravel()
+            if np.any(h < self._lh) or np.any(h > self._uh):
+                return False
+        return True
 
     def _predicted_violation(self, Xp: np.ndarray) -> float:
         if self._idxbx.size == 0:

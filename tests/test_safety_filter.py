@@ -57,15 +57,30 @@ def test_violent_policy_is_kept_inside_the_velocity_bounds():
 
 
 def test_benign_policy_passes_unchanged():
+    """A proposal whose held rollout respects the limits over the whole look-ahead (here
+    300 ms) passes exactly: the filter starts the RTI at that feasible rollout."""
     f = make()
     f.reset(seed=1)
     for k in range(300):
-        a = [0.05 * np.sin(2 * np.pi * k * 0.002)]
+        a = [0.03 * np.sin(2 * np.pi * k * 0.002)]
         _, _, _, _, info = f.step(a)
         sf = info["safety_filter"]
         assert sf["qp_status"] == "success"
-        np.testing.assert_allclose(sf["applied"], a, atol=1e-5)
-        assert sf["max_slack"] < 1e-8
+        np.testing.assert_allclose(info["applied_action"], a, atol=1e-9)
+        assert sf["max_slack"] < 1e-8 and not sf["modified"]
+
+
+def test_a_proposal_that_would_break_a_limit_later_is_changed_now():
+    """0.05 N m held for 300 ms would take dq2 past its limit: the action filter (300 ms
+    look-ahead) already trims the input, by a little, long before the limit is reached."""
+    f = make()
+    f.reset(seed=1)
+    changed = []
+    for k in range(300):
+        _, _, _, _, info = f.step([0.05 * np.sin(2 * np.pi * k * 0.002)])
+        changed.append(info["safety_filter"]["modified"])
+        assert abs(info["state"][3]) <= DQ_MAX[1]
+    assert any(changed)
 
 
 def test_hold_reference_equals_manual_rollout():
@@ -384,7 +399,7 @@ def test_default_shooting_interval_is_the_envs_period(dt, substeps):
     a = NMPCSafetyFilter(env, codegen=False)
     k = max(1, round(0.01 / dt))
     np.testing.assert_allclose(a.ocp.dt, k * dt)
-    assert a.ocp.steps == k * substeps and a.warm_start == "shift"
+    assert a.ocp.steps == k * substeps and a.warm_start == "auto"
     # the OCP's ERK4 map is the env's step map
     x = env.unwrapped.model.down_down + 0.1
     env.reset(options={"state": x})
@@ -402,10 +417,14 @@ def test_core_runs_outside_gymnasium_and_matches_the_wrapper():
     wrapped.reset(seed=3)
     x = wrapped.unwrapped.state
     model = env.unwrapped.model
-    ocp = filter_ocp(model, 0.002, dt=0.01, slack="l1", rho=1e4)  # the action-mode defaults
+    from nmpc_gym.presets import preset_for
+
+    settings = preset_for(model).filter_settings("action", 0.002)  # the wrapper's defaults
+    warm = settings.pop("warm_start")
+    ocp = filter_ocp(model, 0.002, dt=settings.pop("dt"), **settings)
     np.testing.assert_array_equal(ocp.ubx, wrapped.ocp.ubx)
     assert ocp.steps == wrapped.ocp.steps and np.array_equal(ocp.dt, wrapped.ocp.dt)
-    core = SafetyFilter(model, ocp, period=0.002, warm_start="shift", codegen=False)
+    core = SafetyFilter(model, ocp, period=0.002, warm_start=warm, codegen=False)
     sim = model.simulator(0.002)
     for k in range(100):
         a = [0.5 * np.sin(0.05 * k)]
@@ -513,10 +532,10 @@ def test_stage_parameters_move_a_soft_constraint_every_step():
            "zl": [1e4, 1e4, 1e4], "zu": [1e4, 1e4, 1e4], "warm_start": "shift"}  # fmt: skip
 
     def ceiling(env, t):
-        assert t.shape == (11,) and t[0] == 0.0
-        return np.full((11, 1), 1.0 if env.unwrapped.time < 0.4 else 3.0)
+        assert t.shape == (env_filter.ocp.N + 1,) and t[0] == 0.0
+        return np.full((t.size, 1), 1.0 if env.unwrapped.time < 0.4 else 3.0)
 
-    f = NMPCSafetyFilter(env, codegen=False, stage_params=ceiling, **lim)
+    f = env_filter = NMPCSafetyFilter(env, codegen=False, stage_params=ceiling, **lim)
     f.reset(seed=0)
     peak = {False: 0.0, True: 0.0}
     for _ in range(400):

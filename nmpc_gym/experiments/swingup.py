@@ -336,7 +336,7 @@ def run_variant(
         progress: a progress bar to ``update(1)`` per episode.
         overrides: filter options replacing the variant's.
     """
-    from nmpc_gym.policies import as_policy
+    from nmpc_gym.policies import ReferencePolicy, as_policy
     from nmpc_gym.presets import preset_for
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
@@ -347,7 +347,7 @@ def run_variant(
     env = make_env(dt, t_max)
     base = env.unwrapped
     preset = preset_for(base.model)
-    ddpg = as_policy(policy, env)
+    ddpg = as_policy(policy, env, codegen=codegen)
     ctrl = _SwingUpController(
         ddpg,
         preset.lqr(base.model, base.dt, steps=base.substeps),
@@ -359,9 +359,10 @@ def run_variant(
         env = NMPCSafetyFilter(env, policy=ctrl, codegen=codegen, **cfg)
         ocp = env.ocp
         ocp_info = {"N": ocp.N, "dt": float(ocp.dt[0]), "steps": ocp.steps}
-        # Build (and on first use compile) the policy's rollout for this horizon before
-        # the clock runs, so one-off compile times do not enter the loop-time figures.
-        ddpg.rollout(base.model.down_down, ocp.N, float(ocp.dt[0]), ocp.steps)
+        # Build (and on first use compile, waiting for it) the policy's rollout for this
+        # horizon before the clock runs: one-off compile times stay out of the loop times.
+        if isinstance(ddpg, ReferencePolicy):  # numpy MLP: compiled rollout when it pays
+            ddpg.prepare(ocp.N, float(ocp.dt[0]), ocp.steps, wait=True)
     episodes: list[EpisodeResult] = []
     loops: list[LoopStats] = []
     record = None

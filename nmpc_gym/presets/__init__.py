@@ -115,10 +115,11 @@ class Preset:
     def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
         """Default :class:`~nmpc_gym.wrappers.NMPCSafetyFilter` options for ``mode`` and a
         loop of ``period`` s (the user's options win). Generic: the action filter warm-starts
-        from the shifted previous solution (a safe plan), not from the proposal's rollout
-        (linearising at a held full-throttle rollout is far from the solution); the
-        reference-policy mode warm-starts at the rollout (thesis ch. 4)."""
-        return {"warm_start": "shift"} if mode == "action" else {}
+        at the proposal's rollout only when that rollout is feasible (it is then the
+        solution: the proposal passes exactly), else from the shifted previous solution (a
+        safe plan; linearising at a held full-throttle rollout is far from the solution);
+        the reference-policy mode warm-starts at the rollout (thesis ch. 4)."""
+        return {"warm_start": "auto"} if mode == "action" else {}
 
     def env_options(self, env: Any) -> dict[str, Any]:
         """OCP options the filter takes from the (unwrapped) env it guards, e.g. the arena

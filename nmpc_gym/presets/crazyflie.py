@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from nmpc_gym.control.references import Trajectory, TrajoptResult, optimize_trajectory

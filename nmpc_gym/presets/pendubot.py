@@ -34,10 +34,12 @@ W_TERMINAL = (3.0, 3.0, 1.0, 1.0)
 RHO = 40.0
 #: OCP (4.1): number of shooting intervals.
 N_HORIZON = 10
-#: Shortest shooting interval [s] of the action filter's default OCP (look-ahead
-#: ``N_HORIZON`` of them, 100 ms).
+#: Shortest shooting interval [s] of the action filter's default OCP and their number:
+#: a 300 ms look-ahead (measured: 100 ms let one of 40 bang-bang episodes break the dq2
+#: limit by 13 rad/s -- the state had left the viable set before the horizon saw it).
 ACTION_INTERVAL = 0.01
-ACTION_LOOKAHEAD = N_HORIZON * ACTION_INTERVAL
+ACTION_N = 30
+ACTION_LOOKAHEAD = ACTION_N * ACTION_INTERVAL
 
 
 def pendubot_ocp(
@@ -143,15 +145,21 @@ class PendubotPreset(Preset):
 
     def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
         """Reference mode: OCP (4.1) as in the thesis. Action mode (any proposal): the same
-        weights with a look-ahead of at least :data:`ACTION_LOOKAHEAD` (N = 10 intervals of
-        the smallest multiple of the period >= 10 ms, each integrated with the plant's
-        step), the exact L1 penalty ``rho = 1e4`` and the shifted warm start: a 20 ms
-        look-ahead cannot see the momentum of a bang-bang proposal coming (measured:
-        3.05 -> 0.06 rad/s excess for +-1e3 N m switched every 50 ms)."""
+        weights with a look-ahead of at least :data:`ACTION_LOOKAHEAD` (``ACTION_N``
+        intervals of the smallest multiple of the period >= 10 ms, each integrated with
+        the plant's step), the exact L1 penalty ``rho = 1e4`` and the shifted warm start:
+        a 20 ms look-ahead cannot see the momentum of a bang-bang proposal coming (see
+        ``nmpc-gym bench filter``)."""
         if mode != "action":
             return {}
         k = max(1, math.ceil(ACTION_INTERVAL / period - 1e-9))
-        return {"dt": k * period, "slack": "l1", "rho": 1e4, "warm_start": "shift"}
+        return {
+            "N": ACTION_N,
+            "dt": k * period,
+            "slack": "l1",
+            "rho": 1e4,
+            "warm_start": "auto",
+        }
 
     def lqr(self, model: Pendubot, dt: float, steps: int = 1) -> LQR:
         """:func:`pendubot_lqr` for ``model`` at period ``dt``."""

@@ -40,13 +40,18 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
        policy for that step (e.g. a balancing LQR near the goal).
 
     What is enforced is the env's own: the input bounds of ``env.unwrapped.model``
-    (hard) and its :attr:`~nmpc_gym.models.Model.state_limits` (soft, L2 slacks by
-    default, ``slack="l1"`` for the exact penalty), e.g. a Pendubot made with
-    ``u_max=0.3, dq_max=(6, 4)`` gets exactly those. The shooting interval defaults to
-    the env's control period and each interval is integrated with the env's own ERK4
-    sub-steps (:func:`nmpc_gym.safety.filter_ocp`); the horizon ``N`` and the weights
-    come from the robot's preset. A QP failure never crashes the loop: the solver falls
-    back to the shifted previous solution and ``info`` says so.
+    (hard) and its :attr:`~nmpc_gym.models.Model.state_limits` (soft), e.g. a Pendubot
+    made with ``u_max=0.3, dq_max=(6, 4)`` gets exactly those. The shooting interval
+    defaults to the env's control period and each interval is integrated with the env's
+    own ERK4 sub-steps (:func:`nmpc_gym.safety.filter_ocp`); horizon, weights, penalties
+    and warm start come from the robot's preset for the mode
+    (:meth:`nmpc_gym.presets.Preset.filter_settings`): a reference policy gets the
+    thesis OCP (Pendubot: (4.1), N = 10 x env period, L2 rho = 40), the action filter a
+    configuration that holds the limits against any proposal (Pendubot: 30 x 10 ms,
+    exact L1 rho = 1e4; quadrotors: the flight envelope of
+    :class:`~nmpc_gym.presets._quadrotor.FlightLimits`). Explicit options win. A QP
+    failure never crashes the loop: the solver falls back to the shifted previous
+    solution and ``info`` says so.
 
     Args:
         env: an env whose ``unwrapped`` has ``model`` (:class:`~nmpc_gym.models.Model`)
@@ -55,9 +60,10 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         ocp: a ready :class:`~nmpc_gym.nmpc.OCP` instead of the preset's.
         dt: shooting interval [s] (default: the env's period).
         steps: ERK4 sub-steps per interval (default: the env's integration step).
-        warm_start: ``"reference"`` (initialise each RTI at the rollout) or ``"shift"``
-            (the shifted previous solution); default: the robot preset's choice for the
-            mode (``filter_settings``: shift for the action filter, reference for a policy).
+        warm_start: ``"reference"`` (initialise each RTI at the rollout), ``"shift"``
+            (the shifted previous solution) or ``"auto"`` (the rollout when it is feasible,
+            else the shift); default: the robot preset's choice for the mode
+            (``filter_settings``: auto for the action filter, reference for a policy).
         qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
         state_fn: ``env -> x`` giving the state the filter uses (default: the env's
             raw state ``env.unwrapped.state``, i.e. perfect state feedback); pass an
@@ -82,8 +88,8 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         >>> import nmpc_gym
         >>> raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, u_max=0.3)
         >>> env = NMPCSafetyFilter(raw, codegen=False)
-        >>> env.ocp.N, float(env.ocp.dt[0]), float(env.ocp.ubu[0])
-        (10, 0.002, 0.3)
+        >>> env.ocp.N, float(env.ocp.dt[0]), float(env.ocp.ubu[0])   # action-filter defaults
+        (30, 0.01, 0.3)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.3 N m actuator
         >>> float(info["applied_action"][0])               # what the plant received
