@@ -41,7 +41,7 @@ Proposal = Callable[[int, np.ndarray], np.ndarray]
 
 def _dq_max(env: gym.Env) -> np.ndarray:
     base = env.unwrapped
-    return np.asarray(getattr(base, "dq_max", (7.8, 5.0)), dtype=float)
+    return np.asarray(base.dq_max, dtype=float)  # the env's own limits
 
 
 def pendubot_scenarios() -> list[tuple[str, float, int]]:
