@@ -54,11 +54,11 @@ class PendubotEnv(ModelEnv):
     Down-down ``(-pi, 0, 0, 0)`` plus ``U(-init_noise, init_noise)`` on every
     component, drawn from ``np_random``; or ``reset(options={"state": x})``
     (validated: shape ``(4,)``, finite, inside ``model.state_range``: angles within
-    1e6 rad, velocities within 200 rad/s). Other option keys raise ``ValueError``.
+    1e6 rad, velocities within 500 rad/s). Other option keys raise ``ValueError``.
 
     ## Episode End
     No termination, except if the integration leaves the valid states (non-finite or
-    outside ``model.state_range``, e.g. a 20 ms ERK4 step at 200 rad/s): then the last
+    outside ``model.state_range``, e.g. a single 20 ms ERK4 step above 100 rad/s): then the last
     valid state is kept, the episode terminates and ``info["nonfinite_state"]`` /
     ``info["state_out_of_range"]`` say so. The time limit (``max_episode_steps=500``,
     10 s at the default 20 ms period) is set at registration.

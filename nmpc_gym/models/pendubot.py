@@ -98,9 +98,11 @@ class Pendubot(Model):
     input_names = ("u [N m]",)
     params_cls = PendubotParams
     params: PendubotParams
-    #: Valid state range: angles within 1e6 rad (wound up), velocities within 200 rad/s
-    #: (25x the chapter-4 limit; ERK4 at the thesis' 2 ms step stays accurate there).
-    STATE_RANGE = ((-1e6, 1e6), (-1e6, 1e6), (-200.0, 200.0), (-200.0, 200.0))
+    #: Valid state range: angles within 1e6 rad (wound up), velocities within 500 rad/s
+    #: (64x the chapter-4 limit; ERK4 at the thesis' 2 ms step stays stable there). The
+    #: frictionless model does get fast: saturated random torques pump 0.7 % of 10 s
+    #: episodes beyond 200 rad/s (the same with 4x finer integration), none beyond 210.
+    STATE_RANGE = ((-1e6, 1e6), (-1e6, 1e6), (-500.0, 500.0), (-500.0, 500.0))
 
     #: Fields of :class:`PendubotParams` in the parameter vector ``p`` (the dynamics);
     #: ``l2`` (rendering), ``u_max`` and ``dq_max`` (limits) are not.

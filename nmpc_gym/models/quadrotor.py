@@ -259,9 +259,9 @@ class Crazyflie(Quadrotor):
     params: CrazyflieParams
     #: Valid state range: positions within 1000 km, quaternion entries within 2 (and its
     #: norm in [0.5, 2], see :meth:`check_state`), body velocities within 1 km/s, body
-    #: rates within 200 rad/s (ERK4 at 5 ms stays stable on the rotation modes there).
+    #: rates within 500 rad/s (ERK4 at 5 ms stays stable on the rotation modes up to ~1100).
     STATE_RANGE = (
-        ((-1e6, 1e6),) * 3 + ((-2.0, 2.0),) * 4 + ((-1e3, 1e3),) * 3 + ((-200.0, 200.0),) * 3
+        ((-1e6, 1e6),) * 3 + ((-2.0, 2.0),) * 4 + ((-1e3, 1e3),) * 3 + ((-500.0, 500.0),) * 3
     )
     #: Fields of :class:`CrazyflieParams` in the parameter vector ``p`` (all but the
     #: actuator limit ``omega_max``).
@@ -415,12 +415,12 @@ class MikroKopter(Quadrotor):
     params: MikroKopterParams
     #: Valid state range: positions within 1000 km, roll and yaw within 1e6 rad, pitch
     #: within 1.55 rad (the Z-Y-X angles are singular at 90 deg), body velocities within
-    #: 1 km/s, rates within 200 rad/s, rotor speeds within 1 kHz (11x the bound).
+    #: 1 km/s, rates within 500 rad/s, rotor speeds within 1 kHz (11x the bound).
     STATE_RANGE = (
         ((-1e6, 1e6),) * 3
         + ((-1e6, 1e6), (-1.55, 1.55), (-1e6, 1e6))
         + ((-1e3, 1e3),) * 3
-        + ((-200.0, 200.0),) * 3
+        + ((-500.0, 500.0),) * 3
         + ((-1.0, 1.0),) * 4
     )
     #: Fields of :class:`MikroKopterParams` in the parameter vector ``p`` (all but the
