@@ -56,7 +56,8 @@ def test_penalised_and_fixed_riccati_equal_the_dense_equality_qp():
         _kernel_or_skip(nx, nu, ng, ng_e),
     )  # fmt: skip
     pen = rng.random(nr) < 0.5
-    cc.wr[:] = np.where(pen, rng.uniform(1, 10, nr), 0.0)
+    # some penalties purely linear (w = 0, q != 0: an eliminated L1 slack)
+    cc.wr[:] = np.where(pen & (rng.random(nr) < 0.6), rng.uniform(1, 10, nr), 0.0)
     cc.qr[:] = np.where(pen, rng.normal(size=nr), 0.0)
     cc.br[:] = rng.normal(size=nr)
     fixed = rng.random(nU) < 0.3

@@ -327,7 +327,7 @@ static int penalised(const cond_args *a, long r0, int nr, int n, const double *H
                      double *gm) {
     if (!a->wr) return 0;
     int any = 0;
-    for (int i = 0; i < nr; ++i) any |= a->wr[r0 + i] != 0.0;
+    for (int i = 0; i < nr; ++i) any |= a->wr[r0 + i] != 0.0 || a->qr[r0 + i] != 0.0;
     if (!any) return 0;
     for (int j = 0; j < n; ++j) {
         for (int i = 0; i < n; ++i) Hm[i + j * n] = Hk[i + j * ldh];
@@ -335,7 +335,7 @@ static int penalised(const cond_args *a, long r0, int nr, int n, const double *H
     }
     for (int i = 0; i < nr; ++i) {
         const double wi = a->wr[r0 + i];
-        if (wi == 0.0) continue;
+        if (wi == 0.0 && a->qr[r0 + i] == 0.0) continue;
         const double e = wi * (vk[i] - a->br[r0 + i]) + a->qr[r0 + i];
         for (int j = 0; j < n; ++j) {
             const double cj = Ck[i + j * nr];
@@ -586,8 +586,9 @@ int shortcut(cond_args *a, const double *dx0, double *dx, double *du, double *ro
  *   hard: nh indices of the rows that must hold without slack;
  *   fix (N nu int work), act (ns2 int work), s (ns2 out: the slacks).
  * a->wr/qr/br/ufix/gop/mu must be bound (non-NULL). Returns the sweeps used (> 0) on
- * success, 0 if not applicable (a pure-L1 or two-sided violation, a hard row violated,
- * not settled within max_iter sweeps, a non-PD reduced Hessian, non-finite values). */
+ * success, 0 if not applicable (a two-sided violation, a hard row violated, not settled
+ * within max_iter sweeps, a non-PD reduced Hessian, non-finite values, a violated
+ * pure-L1 side). With Z > 0 and z > 0 the penalty has a linear part q as well. */
 int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *rows,
                long ns2, const long *row, const int *up, const double *Z, const double *z,
                const double *lbd, const double *ubd, const double *lg, const double *ug,
@@ -617,9 +618,11 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
         for (long r = 0; r < nr; ++r) wr[r] = qr[r] = 0.0;
         for (long j = 0; j < ns2; ++j) {
             if (!act[j]) continue;
-            if (!(Z[j] > 0.0)) return 0;      /* pure L1: needs a slack column */
+            /* pure L1 (Z = 0): an exact-penalty solution usually sits at the kink s = 0,
+             * where the sets alternate (measured: the sweeps were wasted); the QP */
+            if (!(Z[j] > 0.0)) return 0;
             const long r = row[j];
-            if (wr[r] != 0.0) return 0;       /* both sides of one row */
+            if (wr[r] != 0.0 || qr[r] != 0.0) return 0; /* both sides of one row */
             wr[r] = Z[j];
             qr[r] = up[j] ? z[j] : -z[j];
             br[r] = up[j] ? ug[r] : lg[r];

@@ -123,12 +123,14 @@ class DAQPDense:
         * *hard* (default): the row side is a plain constraint. Exact iff its
           multiplier stays within the L1 weight, ``|lambda| <= z`` (the slack's bound
           multiplier is then ``z - |lambda| >= 0`` at ``s = 0``); beyond it the side
-          becomes *eliminated* (``Z > 0``) or a *slack column* (pure L1);
+          becomes *eliminated*;
         * *eliminated*: the side is known violated, ``s = a du - hi > 0``, so the
           slack is substituted: the side is dropped and ``0.5 Z (a du - hi)^2 +
-          z (a du - hi)`` is added to the cost (``H += Z a^T a``, ``f += (z - Z hi) a``).
+          z (a du - hi)`` is added to the cost (``H += Z a^T a``, ``f += (z - Z hi) a``;
+          for a pure L1 side only the linear term, ``H`` stays positive definite).
           Exact iff ``s >= 0`` at the solution; otherwise the side returns to *hard*,
-          and a side that flips back a second time becomes a *slack column*;
+          and a side that flips back a second time becomes a *slack column* (an L1
+          solution often sits exactly at the kink ``s = 0``);
         * *slack column*: the original slack variable (bound ``s >= 0``).
 
         **Row screening.** DAQP forms ``A R^{-1}`` for every row it is given
@@ -170,7 +172,7 @@ class DAQPDense:
         flips = np.zeros(2 * ns, dtype=np.int8)
         Zs = np.concatenate([sr.Zl, sr.Zu])
         zs = np.concatenate([sr.zl, sr.zu])
-        can_elim = Zs > 0
+        can_elim = np.ones(2 * ns, dtype=bool)  # also pure L1: a linear penalty (see solve)
         srow2 = np.concatenate([sr.rows, sr.rows])
         upper2 = np.arange(2 * ns) >= ns
         tol_z = zs + 1e-9 * (1.0 + zs)

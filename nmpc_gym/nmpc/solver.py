@@ -11,6 +11,15 @@
   embedding: it only enters the QP through ``dx_0 = x0 - X_0``, eq. (2.36b)), solve
   the QP, take the full step and shift the trajectory (thesis sec. 2.5).
 
+With ``daqp_condensed`` and the compiled kernel the QP (2.58) is solved by the first of
+three exact paths that applies (``RTISolver.last_path``): the unconstrained Riccati
+recursion (no inequality active), the Riccati active set (active input bounds fixed,
+violated L2 soft rows as eliminated slacks, :meth:`RTISolver._riccati_active_set`), or
+the condensed QP (2.37) in the ``N nu`` inputs with slack variables only on demand
+(:class:`~nmpc_gym.nmpc.qp.DAQPDense`). Options for robustness far from the solution
+(Levenberg-Marquardt, merit line search, several SQP iterations under a time budget,
+the deadline rule of sec. 7.5.4) are off by default: plain RTI as in the thesis.
+
 :meth:`RTISolver.solve` iterates prepare/feedback (SQP) to convergence. A failed QP,
 a NaN input or a NaN linearisation never raises: the result then carries the shifted
 previous solution's first input, clipped to the hard input bounds, with
@@ -127,10 +136,13 @@ def choose_qp_solver(ocp: OCP) -> str:
     """The ``"auto"`` rule (measurements of ``nmpc-gym bench rti`` on a 2-core EPYC).
 
     Condensing + DAQP was the fastest robust backend on every problem measured
-    (Pendubot OCP 4.1 and Crazyflie OCP 5.1 for N = 10..50): its cost grows as
-    ``(N nu)^3`` but OSQP needs a KKT refactorisation per RTI (the sensitivities
-    change) and many ADMM iterations for tight tolerances. Without DAQP, condensed
-    OSQP is used while the condensed QP is small (``N nu <= 60``), sparse OSQP above.
+    (Pendubot OCP 4.1, Crazyflie OCP 5.1 for N = 10..50, the soft-constraint cases of
+    issue 9): its dense cost grows as ``(N nu)^3`` but with the compiled kernel most
+    steps never reach the dense QP (the per-problem choice happens per step, see
+    ``RTISolver.last_path``), while OSQP needs a KKT refactorisation per RTI (the
+    sensitivities change) and many ADMM iterations for tight tolerances. Without DAQP,
+    condensed OSQP is used while the condensed QP is small (``N nu <= 60``), sparse
+    OSQP above.
     """
     if daqp_available():
         return "daqp_condensed"
@@ -890,9 +902,10 @@ class RTISolver:
         ``mu`` has the wrong sign, free inputs fixed when they violate a bound) until
         they repeat: the iterate then satisfies the QP's KKT conditions exactly (the
         semismooth Newton / primal-dual active-set method for this piecewise quadratic
-        problem). Returns False (the dense QP is solved instead) if a pure-L1 side or
-        both sides of a row are violated, a hard row is violated, or the sets do not
-        settle within ``riccati_iters`` sweeps.
+        problem). Returns False (the dense QP is solved instead) if a pure-L1 side
+        (its exact-penalty solution usually sits at the kink ``s = 0``, where the sets
+        alternate) or both sides of a row are violated, a hard row is violated, or the
+        sets do not settle within ``riccati_iters`` sweeps.
         """
         cc = self._cc
         assert cc is not None
