@@ -671,6 +671,7 @@ def obstacle_filter(
     limits: FlightLimits | bool | None = None,
     clearance: float = OBSTACLE_CLEARANCE,
     overflow: str = "nearest",
+    bounds: bool = True,
     **options: Any,
 ) -> tuple[OCP, Any]:
     """The safety filter's OCP among the obstacles of ``env`` and its ``stage_params``.
@@ -682,7 +683,9 @@ def obstacle_filter(
     period with its ERK4 sub-steps, ``mode``, the envelope ``limits`` with the env's
     arena as geofence) with the soft obstacle rows (6.3e-f) of ``formulation``
     stacked under the envelope's rows (L1 penalties (6.5), on every stage incl. the
-    terminal one).
+    terminal one). In ``"reference"`` mode the rollout is tracked with the weights
+    (6.6) of ch. 6: those of 5.4.3 leave rotations almost free (attitude 1e-3, rates
+    1e-5), and a dodge then flips the vehicle when the envelope is off.
 
     Args:
         env: an obstacle env (``nmpc_gym/CrazyflieBalls-v0``, ``CrazyflieClutter-v0``) or
@@ -694,6 +697,8 @@ def obstacle_filter(
         mode: ``"reference"`` (track a policy's rollout) or ``"action"``.
         limits: the flight envelope (``None``: the preset's; ``False``: none).
         overflow: more obstacles than slots: ``"nearest"`` (default) or ``"raise"``.
+        bounds: keep the envelope's soft box bounds (body rates, floor, geofence);
+            ``False`` keeps its nonlinear rows (tilt, speed) and the floor as a row.
         **options: further :class:`~nmpc_gym.nmpc.OCP` options (``N``, weights, ...).
     """
     base = env.unwrapped
@@ -712,6 +717,17 @@ def obstacle_filter(
             model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
         )
         env_h = opts.pop("con_h_expr")
+        if not bounds:  # the envelope's nonlinear rows (tilt, speed) only
+            nb_all = len(opts["idxsbx"])
+            for key in ("idxbx", "lbx", "ubx", "idxsbx", "Zl_e", "Zu_e", "zl_e", "zu_e"):
+                opts.pop(key)
+            for key in ("Zl", "Zu", "zl", "zu"):
+                opts[key] = np.append(opts[key][nb_all:], opts[key][-1])
+            rows_h, floor = env_h, float(env_limits.floor)  # + the floor as a row
+            env_h = lambda x, u, p: ca.vertcat(rows_h(x, u, p), x[POS_IDX[2]])  # noqa: E731
+            opts["lh"] = [*opts["lh"], floor]
+            opts["uh"] = [*opts["uh"], np.inf]
+            opts["idxsh"] = [*opts["idxsh"], len(opts["idxsh"])]
     obs = cons.ocp_options(terminal=True)
     nb = len(opts.get("idxsbx", []))
     n_env_h = len(opts.get("lh", []))
@@ -729,6 +745,8 @@ def obstacle_filter(
     for key in ("con_h_expr_e", "lh_e", "uh_e", "idxsh_e"):
         merged[key] = obs[key]
     merged["name"] = f"crazyflie_filter_obstacles_{formulation}"
+    if mode == "reference":  # track with the weights of ch. 6 (6.6), not of 5.4.3
+        merged["W"], merged["W_e"] = obstacle_weights()
     merged.update(options)
     N = int(merged.pop("N", preset.N))
     merged.setdefault("p", cons.stage_params(np.zeros((0, 3)), N + 1))

@@ -8,7 +8,8 @@ numbers, strict JSON) and ``DIR/<name>.csv`` (one row per run, by column name):
 * :mod:`~.proposition` - Fig. 6.3 and Proposition 1 checked on samples;
 * :mod:`~.scenarios` - ``balls`` (Figs. 6.4, 6.6) and ``clutter`` (Fig. 6.5): LCL vs
   squared over seeded scenes, the table of sec. 6.4.3, the scenes as data;
-* :mod:`~.scaling` - solve time vs the number of obstacles at N = 50.
+* :mod:`~.scaling` - solve time vs the number of obstacles at N = 50;
+* :mod:`~.filtering` - the safety filter over obstacle-unaware policies.
 
 ``--quick`` is a seconds-to-a-minute version for the tests. Times are wall-clock on the
 machine at hand (shared CPUs inflate the tails): measurements, not assertions. This
@@ -52,6 +53,12 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "scaling": Experiment(
         "scaling", "solve time per RTI vs the number of obstacles (1..20) at N = 50"
+    ),
+    "filter": Experiment(
+        "filtering",
+        "beyond the thesis: NMPCSafetyFilter with the obstacle OCP over a straight-line "
+        "policy that flies through the obstacles and a random policy; collisions over "
+        "seeded episodes, raw vs filtered (LCL, squared)",
     ),
 }
 

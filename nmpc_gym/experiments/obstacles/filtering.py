@@ -1,0 +1,205 @@
+"""The safety filter over any policy among obstacles (beyond the thesis).
+
+:class:`~nmpc_gym.wrappers.NMPCSafetyFilter` with the obstacle OCP and the predicted
+obstacle positions of :func:`~nmpc_gym.presets.crazyflie.obstacle_filter` over two
+policies that know nothing of the obstacles:
+
+* ``straight`` — flies the straight line from the start to ``p_1^d``: the saturated LQR
+  baseline of ch. 5 on a pursuit point :data:`PURSUIT` m ahead along the line (a
+  time-invariant policy, rolled out over the horizon in closed loop: reference mode);
+* ``random`` — random propeller speeds around a balancing LQR at the start
+  (``u = u_LQR(x) + U(-RANDOM_SPREAD, RANDOM_SPREAD)`` krpm, saturated), hovering
+  while the balls are thrown at it (they aim at the start).
+
+Both are rolled out in closed loop over the horizon (reference mode; the random
+policy draws its noise in the rollout as well). The action-filter mode (the proposal
+held over the horizon) is not used: a held input makes the quadrotor's prediction
+diverge within the horizon, and the filter then reacts to a flipped prediction.
+
+The filter OCP is the preset's (N = 20 intervals of 15 ms, 0.3 s ahead) with the
+obstacle rows, tracking with the weights (6.6), and the flight envelope's nonlinear rows
+only (tilt <= 45 deg, speed; ``bounds=False``: with the envelope's soft box bounds as
+well, the engine's compiled Riccati shortcut accepted plans whose soft obstacle rows
+were violated when this was written, and the filter did nothing). For each seeded
+episode the raw policy and the filtered one (LCL and squared) fly the same scene;
+writes ``filter.json``, ``filter.csv`` (one row per episode) and ``filter.png``
+(closest approach per episode).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from nmpc_gym.experiments.common import (
+    environment_info,
+    new_figure,
+    progress,
+    save_figure,
+    write_json,
+    write_rows,
+)
+from nmpc_gym.experiments.obstacles.harness import Options
+from nmpc_gym.experiments.obstacles.scenarios import GOALS, START
+from nmpc_gym.presets.crazyflie import OBSTACLE_CLEARANCE, PositionLQR, obstacle_filter
+
+__all__ = ["RandomPolicy", "StraightLinePolicy", "run"]
+
+#: Distance [m] of the straight-line policy's pursuit point.
+PURSUIT = 0.06
+#: Half-width [krpm] of the random policy's perturbation.
+RANDOM_SPREAD = 4.0
+#: Warm start of the filter's RTI: the policy's rollout (the filter's default).
+WARM_START = "reference"
+#: Episode length [s].
+EPISODE = 6.0
+
+
+class StraightLinePolicy:
+    """Flies straight at ``goal``: the LQR on a pursuit point ``PURSUIT`` m ahead."""
+
+    def __init__(self, env: Any, goal: Any) -> None:
+        self.goal = np.asarray(goal, dtype=float)
+        self.lqr = PositionLQR.for_env(env, tuple(self.goal))
+
+    def act_state(self, x: Any) -> np.ndarray:
+        x = np.array(x, dtype=float)
+        e = x[0:3] - self.goal
+        n = float(np.linalg.norm(e))
+        x[0:3] = self.goal + e * min(1.0, PURSUIT / max(n, 1e-12))
+        return self.lqr(x, 0.0)
+
+
+class RandomPolicy:
+    """A balancing LQR at ``point`` plus uniform noise, saturated to the actuator range."""
+
+    def __init__(self, env: Any, point: Any, seed: int) -> None:
+        self.lqr = PositionLQR.for_env(env, tuple(point), max_position_error=0.05)
+        self.rng = np.random.default_rng(seed)
+        self.lo, self.hi = env.unwrapped.model.u_min, env.unwrapped.model.u_max
+
+    def act_state(self, x: Any) -> np.ndarray:
+        u = self.lqr(x, 0.0) + self.rng.uniform(-RANDOM_SPREAD, RANDOM_SPREAD, 4)
+        return np.clip(u, self.lo, self.hi)
+
+
+def _episode(env: Any, step, seed: int, steps: int) -> dict[str, Any]:
+    _, info = env.reset(seed=seed)
+    dmin, solve, fb = np.inf, [], 0
+    for _ in range(steps):
+        _, _, term, trunc, info = step()
+        dmin = min(dmin, info["min_obstacle_distance"])
+        rep = info.get("safety_filter")
+        if rep is not None:
+            solve.append(rep["solve_time_us"] * 1e-3)
+            fb += bool(rep["fallback"])
+        if term or trunc:
+            break
+    s = np.array(solve)
+    return {
+        "seed": seed,
+        "collision": info["crash"] == "collision",
+        "crash": info["crash"],
+        "min_distance": dmin if np.isfinite(dmin) else None,
+        "violation": max(0.0, OBSTACLE_CLEARANCE - dmin) if np.isfinite(dmin) else 0.0,
+        "final_error": float(info["position_error"]),
+        "solve_median_ms": float(np.median(s)) if s.size else None,
+        "solve_p99_ms": float(np.percentile(s, 99)) if s.size else None,
+        "solve_max_ms": float(s.max()) if s.size else None,
+        "fallbacks": fb,
+    }
+
+
+def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[str, Any]]:
+    goal = GOALS["p1"]
+    target = goal if policy == "straight" else START
+    env = gym.make(env_id, reference=target, start=START)
+    base = env.unwrapped
+    steps = round(EPISODE / base.dt)
+    rows = []
+    filters = {}
+    from nmpc_gym.wrappers import NMPCSafetyFilter
+
+    for form in ("lcl", "squared"):
+        ocp, sp = obstacle_filter(env, form, N=20, bounds=False)
+        filters[form] = ocp, sp
+    name = env_id.split("/")[1]
+    bar = progress(range(episodes), f"filter {name} {policy}", disable=not opts.show_progress)
+    for seed in bar:
+        pol: Any = StraightLinePolicy(env, goal) if policy == "straight" else None
+        if pol is None:
+            pol = RandomPolicy(env, START, seed)
+        raw = _episode(env, lambda p=pol: env.step(p.act_state(base.state)), seed, steps)
+        rows.append({"env": name, "policy": policy, "filter": "none", **raw})
+        for form, (ocp, sp) in filters.items():
+            pol = StraightLinePolicy(env, goal) if policy == "straight" else None
+            if pol is None:
+                pol = RandomPolicy(env, START, seed)
+            f = NMPCSafetyFilter(
+                env, policy=pol, ocp=ocp, stage_params=sp, codegen=opts.codegen,
+                warm_start=WARM_START,
+            )  # fmt: skip
+            r = _episode(f, lambda f=f: f.step(None), seed, steps)
+            rows.append({"env": name, "policy": policy, "filter": form, **r})
+    env.close()
+    return rows
+
+
+def run(opts: Options) -> dict[str, Any]:
+    episodes = opts.scenes if opts.scenes is not None else (2 if opts.quick else 100)
+    rows: list[dict[str, Any]] = []
+    cases = [("nmpc_gym/CrazyflieClutter-v0", "straight"), ("nmpc_gym/CrazyflieBalls-v0", "random")]
+    for env_id, policy in cases:
+        rows += _case(opts, env_id, policy, episodes)
+    summary = []
+    for key in sorted({(r["env"], r["policy"], r["filter"]) for r in rows}):
+        rs = [r for r in rows if (r["env"], r["policy"], r["filter"]) == key]
+        md = [r["min_distance"] for r in rs if r["min_distance"] is not None]
+        p99 = [r["solve_p99_ms"] for r in rs if r["solve_p99_ms"] is not None]
+        summary.append({
+            "env": key[0], "policy": key[1], "filter": key[2], "episodes": len(rs),
+            "collisions": int(sum(r["collision"] for r in rs)),
+            "other_crashes": int(sum(bool(r["crash"]) and not r["collision"] for r in rs)),
+            "violations": int(sum(r["violation"] > 1e-3 for r in rs)),
+            "violation_max": float(max(r["violation"] for r in rs)),
+            "min_distance_min": float(min(md)) if md else None,
+            "min_distance_median": float(np.median(md)) if md else None,
+            "solve_p99_ms_median": float(np.median(p99)) if p99 else None,
+            "solve_max_ms": max((r["solve_max_ms"] for r in rs if r["solve_max_ms"]), default=None),
+            "fallbacks": int(sum(r["fallbacks"] for r in rs)),
+        })  # fmt: skip
+    fig, axes = new_figure(1, len(cases), figsize=(4.3 * len(cases), 3.4), squeeze=False)
+    colors = {"none": "0.4", "lcl": "tab:orange", "squared": "tab:blue"}
+    for ax, (env_id, policy) in zip(axes[0], cases, strict=True):
+        name = env_id.split("/")[1]
+        for k, (flt, c) in enumerate(colors.items()):
+            rs = [r for r in rows if r["env"] == name and r["policy"] == policy
+                  and r["filter"] == flt]  # fmt: skip
+            d = [r["min_distance"] if r["min_distance"] is not None else np.nan for r in rs]
+            x = np.arange(len(d)) + (k - 1) * 0.25
+            ax.scatter(x, d, s=10, color=c, label="raw policy" if flt == "none" else flt)
+        ax.axhline(OBSTACLE_CLEARANCE, color="tab:red", lw=1)
+        ax.set_xlabel("episode (seed)")
+        ax.set_ylabel("closest distance to an obstacle [m]")
+        ax.set_title(f"{name}, {policy} policy", fontsize=9)
+        ax.set_ylim(0, None)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    png = save_figure(fig, opts.out / "filter.png")
+    data = {"summary": summary, "episodes": rows, "figure": png.name,
+            "episode_time": EPISODE, "environment": environment_info()}  # fmt: skip
+    write_json(opts.out / "filter.json", data)
+    write_rows(opts.out / "filter.csv", rows)
+    print(f"{'env':>18} {'policy':>9} {'filter':>8} {'coll':>5} {'crash':>5} {'viol':>5} "
+          f"{'dmin':>7} {'p99[ms]':>8} {'max[ms]':>8} {'fb':>4}")  # fmt: skip
+    for s in summary:
+        dm = "-" if s["min_distance_min"] is None else f"{s['min_distance_min']:.3f}"
+        p99 = "-" if s["solve_p99_ms_median"] is None else f"{s['solve_p99_ms_median']:.2f}"
+        mx = "-" if s["solve_max_ms"] is None else f"{s['solve_max_ms']:.1f}"
+        print(f"{s['env']:>18} {s['policy']:>9} {s['filter']:>8} {s['collisions']:>5} "
+              f"{s['other_crashes']:>5} {s['violations']:>5} {dm:>7} {p99:>8} {mx:>8} "
+              f"{s['fallbacks']:>4}")  # fmt: skip
+    print(f"wrote {png}")
+    return data
