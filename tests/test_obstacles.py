@@ -22,6 +22,7 @@ from nmpc_gym.obstacles import (
 )
 from nmpc_gym.presets.crazyflie import (
     OBSTACLE_CLEARANCE,
+    obstacle_filter,
     obstacle_ocp,
     obstacle_reference,
     obstacle_stage_params,
@@ -359,3 +360,44 @@ def test_balls_command_quick(tmp_path) -> None:
     assert {r["formulation"] for r in data["summary"]} == {"lcl", "squared", "reference"}
     for name in ("balls.json", "balls.csv", "balls_scenes.json", "balls_trajectories.png"):
         assert (tmp_path / name).exists()
+
+
+# ---------------------------------------------------------------------------- the filter
+@pytest.mark.parametrize("bounds", [True, False])
+def test_obstacle_filter_ocp_stacks_envelope_and_obstacles(bounds: bool) -> None:
+    env = gym.make("nmpc_gym/CrazyflieClutter-v0", n_spheres=3)
+    ocp, sp = obstacle_filter(env, "lcl", N=20, bounds=bounds)
+    n_env = 2 if bounds else 3  # tilt, speed (+ the floor as a row)
+    assert ocp.N == 20 and ocp.nh == n_env + 3 and ocp.nh_e == 3 and ocp.n_p == 12
+    np.testing.assert_array_equal(ocp.zl[-3:], 14.5e3)
+    np.testing.assert_array_equal(ocp.lh[-3:], 0.0)
+    assert (len(ocp.idxsbx) > 0) == bounds
+    env.reset(seed=0)
+    P = sp(env, 0.015 * np.arange(21))
+    assert P.shape == (21, 12)
+    np.testing.assert_allclose(P[0].reshape(3, 4)[:, :3], env.unwrapped.obstacles.centre)
+
+
+def test_filter_moves_a_plan_through_a_sphere(reference) -> None:
+    from nmpc_gym.experiments.obstacles.filtering import StraightLinePolicy
+    from nmpc_gym.wrappers import NMPCSafetyFilter
+
+    goal = (1.0, -1.0, 1.0)
+    env = gym.make("nmpc_gym/CrazyflieClutter-v0", reference=goal, init_noise=0.0)
+    ocp, sp = obstacle_filter(env, "lcl", N=20, bounds=False)
+    pol = StraightLinePolicy(env, goal)
+    f = NMPCSafetyFilter(env, policy=pol, ocp=ocp, stage_params=sp, codegen=False)
+    # a sphere 0.3 m ahead on the straight line, fly at it at 0.5 m/s
+    d = np.array(goal) - np.array([0.0, 0.0, 0.4])
+    d /= np.linalg.norm(d)
+    c = np.array([0.0, 0.0, 0.4]) + 0.3 * d
+    x0, _ = env.unwrapped.model.hover((0.0, 0.0, 0.4))
+    x0[7:10] = 0.5 * d  # body = inertial velocity at level attitude
+    f.reset(options={"scene": {"centres": [c.tolist()], "radii": [0.02]}, "state": x0})
+    _, _, _, _, info = f.step(None)
+    rep = info["safety_filter"]
+    X, _ = f.core.reference
+    assert np.linalg.norm(X[:, 0:3] - c, axis=1).min() < D_C  # the policy flies through
+    plan = f.last_result.x[:, 0:3]
+    assert rep["modified"]
+    assert np.linalg.norm(plan - c, axis=1).min() >= D_C - 2e-3
