@@ -401,3 +401,19 @@ def test_filter_moves_a_plan_through_a_sphere(reference) -> None:
     plan = f.last_result.x[:, 0:3]
     assert rep["modified"]
     assert np.linalg.norm(plan - c, axis=1).min() >= D_C - 2e-3
+
+
+def test_tightened_clearance_keeps_d_between_the_nodes() -> None:
+    from nmpc_gym.nmpc.constraints import tightened_clearance
+
+    v, dt = 6.0, 0.015
+    dp = float(tightened_clearance(D_C, v, dt))
+    assert dp > D_C
+    # two nodes at exactly d' on a chord of length v dt: the midpoint is at d
+    L = v * dt
+    a = np.array([-L / 2, np.sqrt(dp**2 - L**2 / 4), 0.0])
+    b = a + np.array([L, 0.0, 0.0])
+    assert max_incursion(a, b, np.zeros(3)) == pytest.approx(D_C)
+    assert float(tightened_clearance(D_C, 0.0, dt)) == D_C
+    with pytest.raises(ValueError):
+        tightened_clearance(D_C, -1.0, dt)

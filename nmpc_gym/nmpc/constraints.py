@@ -52,6 +52,7 @@ __all__ = [
     "ObstacleConstraints",
     "linearized_halfspace",
     "max_incursion",
+    "tightened_clearance",
 ]
 
 #: The selectable formulations: (6.1) and (6.2).
@@ -351,3 +352,19 @@ def max_incursion(p0: Any, p1: Any, obstacle: Any) -> float:
     L2 = float(ab @ ab)
     t = 0.0 if L2 == 0.0 else float(np.clip((o - a) @ ab / L2, 0.0, 1.0))
     return float(np.linalg.norm(a + t * ab - o))
+
+
+def tightened_clearance(clearance: Any, relative_speed: Any, dt: float) -> np.ndarray:
+    """The node clearance that keeps ``clearance`` *between* the nodes (sec. 6.3.2).
+
+    With the relative motion straight between two nodes ``dt`` apart and at most
+    ``relative_speed`` [m/s], the chord between nodes at distance ``d'`` comes closest
+    at its midpoint, ``sqrt(d'^2 - L^2 / 4)`` with ``L = relative_speed * dt``: the
+    tightened clearance is ``d' = sqrt(d^2 + L^2 / 4)`` (the obstacle expanded by the
+    maximum incursion per interval, the remedy of [215] cited in 6.3.2).
+    """
+    d = np.asarray(clearance, dtype=float)
+    L = np.asarray(relative_speed, dtype=float) * float(dt)
+    if np.any(d <= 0) or np.any(L < 0) or not (np.all(np.isfinite(d)) and np.all(np.isfinite(L))):
+        raise ValueError("tightened_clearance: clearance > 0, relative_speed >= 0, finite")
+    return np.sqrt(d * d + 0.25 * L * L)

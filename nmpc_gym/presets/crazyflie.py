@@ -617,6 +617,7 @@ def obstacle_stage_params(
     constraints: ObstacleConstraints,
     predictor: Any = None,
     overflow: str = "raise",
+    tighten_speed: float | None = None,
 ) -> Any:
     """``(env, node_times) -> (N+1, n_p)``: the obstacles of an obstacle env predicted
     over the horizon, as stage parameters of the OCP built with ``constraints``.
@@ -634,6 +635,10 @@ def obstacle_stage_params(
             :mod:`nmpc_gym.obstacles` predictor or any callable).
         overflow: more present obstacles than slots: ``"raise"`` (``ValueError``, the
             default) or ``"nearest"`` (keep the ``capacity`` nearest to the vehicle).
+        tighten_speed: if given, the bound [m/s] of the vehicle's speed: each obstacle's
+            clearance is tightened for relative speeds up to ``|v_obstacle| +
+            tighten_speed`` (:func:`~nmpc_gym.nmpc.constraints.tightened_clearance`,
+            sec. 6.3.2), so the clearance also holds between the nodes.
     """
     from nmpc_gym.obstacles import BallisticPredictor, CallablePredictor
 
@@ -656,7 +661,12 @@ def obstacle_stage_params(
             obs.active &= keep
         fn = BallisticPredictor(base.model.params.g) if pred is None else pred
         ts = np.asarray(node_times, dtype=float)
-        return constraints.stage_params(fn(obs, ts), ts.size)
+        clearance = None
+        if tighten_speed is not None and obs.n_active:
+            v = np.linalg.norm(obs.velocity[obs.active], axis=1) + float(tighten_speed)
+            dt = float(np.max(np.diff(ts))) if ts.size > 1 else 0.0
+            clearance = tightened_clearance(constraints.clearance, v, dt)
+        return constraints.stage_params(fn(obs, ts), ts.size, clearance=clearance)
 
     return stage_params
 

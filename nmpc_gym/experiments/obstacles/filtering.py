@@ -152,7 +152,10 @@ def run(opts: Options) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     cases = [("nmpc_gym/CrazyflieClutter-v0", "straight"), ("nmpc_gym/CrazyflieBalls-v0", "random")]
     for env_id, policy in cases:
-        rows += _case(opts, env_id, policy, episodes)
+        # the clutter's QPs (six spheres, N = 20) take up to ~1 s with the engine of the
+        # time: a fifth of the episodes there
+        n = max(2, episodes // 5) if "Clutter" in env_id else episodes
+        rows += _case(opts, env_id, policy, n)
     summary = []
     for key in sorted({(r["env"], r["policy"], r["filter"]) for r in rows}):
         rs = [r for r in rows if (r["env"], r["policy"], r["filter"]) == key]

@@ -55,6 +55,9 @@ class Planner:
         N: horizon (thesis: 50).
         clearance: ``d_C`` [m] (thesis: 0.2).
         codegen: compile the OCP's functions.
+        overflow: see :func:`~nmpc_gym.presets.crazyflie.obstacle_stage_params`.
+        tighten_speed: vehicle speed bound [m/s] for the ``d_C`` tightening of 6.3.2
+            (``None``: the thesis' node-only constraint).
     """
 
     def __init__(
@@ -67,6 +70,7 @@ class Planner:
         clearance: float = OBSTACLE_CLEARANCE,
         codegen: bool = True,
         overflow: str = "nearest",
+        tighten_speed: float | None = None,
     ) -> None:
         base = env.unwrapped
         opts, self.constraints = obstacle_ocp_options(capacity, formulation, clearance, N)
@@ -76,7 +80,9 @@ class Planner:
             env, reference, N=N, steps=int(base.substeps), codegen=codegen, **opts
         )
         self.node_times = self.nmpc.dt * np.arange(N + 1)
-        self.stage_params = obstacle_stage_params(self.constraints, overflow=overflow)
+        self.stage_params = obstacle_stage_params(
+            self.constraints, overflow=overflow, tighten_speed=tighten_speed
+        )
 
     def reset(self) -> None:
         self.nmpc.reset()

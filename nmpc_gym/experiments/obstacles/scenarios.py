@@ -44,6 +44,9 @@ START = (0.0, 0.0, 0.4)
 FORMULATIONS = {"lcl": "tab:orange", "squared": "tab:blue"}
 #: Flight time per run [s]: the 3 s reference and 1 s of hover at the goal.
 FLIGHT_TIME = 4.0
+#: Vehicle speed bound [m/s] of the tightened LCL planner (sec. 6.3.2): the references
+#: fly at up to 1.7 m/s.
+TIGHTEN_SPEED = 2.0
 #: Obstacle slots of the clutter planner (the nearest spheres are constrained).
 CLUTTER_CAPACITY = 4
 
@@ -59,6 +62,9 @@ def _scenario_runs(
     planners = {
         f: Planner(env, ref, f, capacity=capacity, codegen=opts.codegen) for f in FORMULATIONS
     }
+    # sec. 6.3.2: LCL with d_C tightened by the largest incursion per interval
+    planners["lcl_tight"] = Planner(env, ref, "lcl", capacity=capacity, codegen=opts.codegen,
+                                    tighten_speed=TIGHTEN_SPEED)  # fmt: skip
     runs: list[Run] = []
     rows: list[dict[str, Any]] = []
     scenes_data = []
@@ -147,7 +153,7 @@ def _paired(rows: list[dict[str, Any]]) -> dict[str, Any]:
         by = {
             (r["formulation"], r["seed"]): r
             for r in rows
-            if r["goal"] == goal and r["formulation"] in FORMULATIONS
+            if r["goal"] == goal and r["formulation"] in ("lcl", "squared")
         }
         seeds = sorted({s for (_, s) in by})
         dd = [
@@ -257,7 +263,7 @@ def _distance_figure(opts: Options, name: str, results: dict[str, Any]) -> Any:
     for ax, goal in zip(axes[0], goals, strict=True):
         seed = results[goal]["seed"]
         sel = {r.label.split("/")[1]: r for r in results[goal]["runs"] if r.seed == seed}
-        ins = ax.inset_axes([0.52, 0.5, 0.45, 0.45])
+        ins = ax.inset_axes([0.3, 0.64, 0.4, 0.33])
         tmin, dlo = [], []
         for f, c in FORMULATIONS.items():
             r = sel[f]
@@ -273,17 +279,18 @@ def _distance_figure(opts: Options, name: str, results: dict[str, Any]) -> Any:
             dlo.append(np.min(r.distance))
         for a in (ax, ins):
             a.axhline(OBSTACLE_CLEARANCE, color="tab:red", lw=1.2)
-        ax.text(0.05, OBSTACLE_CLEARANCE + 0.02, "$d_C$", color="tab:red")
+        ax.text(1.01, OBSTACLE_CLEARANCE, "$d_C$", color="tab:red", va="center",
+                transform=ax.get_yaxis_transform())  # fmt: skip
         tc = float(np.mean(tmin))
         ins.set_xlim(tc - 0.12, tc + 0.12)
         ins.set_ylim(OBSTACLE_CLEARANCE - 0.01, min(dlo) + 0.06)
         ins.tick_params(labelsize=7)
         ins.grid(alpha=0.3)
-        ax.set_ylim(0, 2.0)
+        ax.set_ylim(0, 3.2)
         ax.set_xlabel("t [s]")
         ax.set_ylabel("distance to obstacle centre [m]")
         ax.set_title(f"{name} to ${goal[0]}_{goal[1]}^d$, scene {seed}")
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=7, loc="upper right")
         ax.grid(alpha=0.3)
     return save_figure(fig, opts.out / f"{name}_distance.png")
 
@@ -299,8 +306,13 @@ def _summary_figure(opts: Options, name: str, rows: list[dict[str, Any]]) -> Any
         ms = np.array([by["squared", s]["min_distance"] or np.nan for s in seeds], float)
         pl = np.array([by["lcl", s]["path_length"] for s in seeds])
         ps = np.array([by["squared", s]["path_length"] for s in seeds])
-        axes[0].scatter(ml, ms, s=14, marker=markers.get(goal, "o"), label=goal, alpha=0.7)
-        axes[1].scatter(pl, ps, s=14, marker=markers.get(goal, "o"), label=goal, alpha=0.7)
+        hit = np.array([by["lcl", s]["collision"] or by["squared", s]["collision"] for s in seeds])
+        for ax, a, b in ((axes[0], ml, ms), (axes[1], pl, ps)):
+            ax.scatter(a[~hit], b[~hit], s=14, marker=markers.get(goal, "o"), label=goal,
+                       alpha=0.7)  # fmt: skip
+            if hit.any():
+                ax.scatter(a[hit], b[hit], s=30, marker="x", color="tab:red",
+                           label=f"{goal}: a collision (run ended)")  # fmt: skip
     for ax, what in zip(axes, ("closest distance to an obstacle [m]", "path length [m]"),
                         strict=True):  # fmt: skip
         lo, hi = ax.get_xlim()
@@ -315,8 +327,11 @@ def _summary_figure(opts: Options, name: str, rows: list[dict[str, Any]]) -> Any
         ax.legend(fontsize=8)
     axes[0].axvline(OBSTACLE_CLEARANCE, color="tab:red", lw=1)
     axes[0].axhline(OBSTACLE_CLEARANCE, color="tab:red", lw=1)
-    axes[0].set_title(f"{name}: per scene (above the diagonal: squared keeps further away)")
-    axes[1].set_title("per scene (above the diagonal: squared flies further)")
+    axes[0].set_title("closest approach per scene", fontsize=10)
+    axes[1].set_title("path length per scene", fontsize=10)
+    fig.suptitle(f"{name}: LCL (6.1) vs squared (6.2) on the same seeded scenes "
+                 "(above the diagonal: squared keeps further away / flies further)",
+                 fontsize=9)  # fmt: skip
     return save_figure(fig, opts.out / f"{name}_summary.png")
 
 
