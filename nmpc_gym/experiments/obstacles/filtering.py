@@ -16,14 +16,11 @@ policy draws its noise in the rollout as well). The action-filter mode (the prop
 held over the horizon) is not used: a held input makes the quadrotor's prediction
 diverge within the horizon, and the filter then reacts to a flipped prediction.
 
-The filter OCP is the preset's (N = 20 intervals of 15 ms, 0.3 s ahead) with the
-obstacle rows, tracking with the weights (6.6), and the flight envelope's nonlinear rows
-only (tilt <= 45 deg, speed; ``bounds=False``: with the envelope's soft box bounds as
-well, the engine's compiled Riccati shortcut accepted plans whose soft obstacle rows
-were violated when this was written, and the filter did nothing). For each seeded
-episode the raw policy and the filtered one (LCL and squared) fly the same scene;
-writes ``filter.json``, ``filter.csv`` (one row per episode) and ``filter.png``
-(closest approach per episode).
+The filter OCP is the preset's (N = 20 intervals of 15 ms, 0.3 s ahead: tilt <= 45 deg,
+speed, body rates, floor and the arena as soft L1 limits) with the obstacle rows, tracking
+with the weights (6.6). For each seeded episode the raw policy and the filtered one (LCL
+and squared) fly the same scene; writes ``filter.json``, ``filter.csv`` (one row per
+episode) and ``filter.png`` (closest approach per episode).
 """
 
 from __future__ import annotations
@@ -123,7 +120,7 @@ def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[s
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
     for form in ("lcl", "squared"):
-        ocp, sp = obstacle_filter(env, form, N=20, bounds=False)
+        ocp, sp = obstacle_filter(env, form, N=20)
         filters[form] = ocp, sp
     name = env_id.split("/")[1]
     bar = progress(range(episodes), f"filter {name} {policy}", disable=not opts.show_progress)
