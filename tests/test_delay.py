@@ -104,3 +104,48 @@ def test_jitter_is_seeded_and_bounded():
     a, b, c = delays(5), delays(5), delays(6)
     assert a == b and a != c
     assert all(2 * DT <= v < 2 * DT + 0.01 for v in a)
+
+
+def test_bad_arguments_are_rejected_at_the_call_that_brings_them():
+    with pytest.raises(ValueError, match="measurement_delay"):
+        CommunicationDelay(_env(), measurement_delay=1e300)  # was OverflowError
+    with pytest.raises(ValueError, match="actuation_delay"):
+        CommunicationDelay(_env(), actuation_delay=1e300)  # was MemoryError / SystemError
+    with pytest.raises(TypeError, match="jitter"):
+        CommunicationDelay(_env(), jitter="0.01")
+    with pytest.raises(ValueError, match="initial_action must be finite"):
+        CommunicationDelay(_env(), initial_action=[np.nan] * 4)
+    env = CommunicationDelay(_env(), 0.0, 2 * DT)
+    env.reset(seed=0)
+    env.step(env.initial_action)
+    n = env._n
+    with pytest.raises(ValueError, match="action must be finite"):
+        env.step([np.nan] * 4)  # rejected now, not two periods later at the plant
+    assert env._n == n and len(env._queue) == env.actuation_steps  # nothing queued
+    for _ in range(4):
+        obs, r, *_ = env.step(env.initial_action)
+        assert np.all(np.isfinite(obs)) and np.isfinite(r)
+
+
+def test_predictor_and_estimator_validate_their_arguments():
+    from nmpc_gym.control import RTTEstimator, StatePredictor
+    from nmpc_gym.models import Crazyflie
+
+    cf = Crazyflie()
+    with pytest.raises(ValueError, match="initial"):
+        RTTEstimator(initial=np.nan)  # was a NaN estimate
+    with pytest.raises(ValueError, match="rtt"):
+        RTTEstimator().update(1e300)
+    with pytest.raises(ValueError, match="max_rtt"):
+        StatePredictor(cf, DT, rtt=0.1, max_rtt=0.05)  # was rejected only at predict()
+    pred = StatePredictor(cf, DT, rtt=4 * DT)
+    x = cf.hover((0.0, 0.0, 1.0))[0]
+    bad = x.copy()
+    bad[2] = 1e300
+    with pytest.raises(ValueError, match="outside its valid range"):
+        pred.predict(bad)  # was a 1e300 prediction
+    pred.push(np.full(4, 1e300))  # clipped at the actuator, as the plant does
+    assert np.all(np.isfinite(pred.predict(x)))
+    raw = StatePredictor(cf, DT, rtt=4 * DT, clip=False)
+    with pytest.raises(ValueError, match="ten actuator ranges"):
+        raw.push(np.full(4, 1e300))

@@ -643,3 +643,156 @@ def test_render_human_headless(env_id, monkeypatch):
     env.step(env.unwrapped.model.u_max * 0.5)
     assert env.render() is None
     env.close()
+
+
+# ----------------------------------------------------------------------------- reliability
+# (issue 14; the properties over arbitrary inputs are in tests/test_properties.py)
+def _snapshot(env):
+    base = env.unwrapped
+    ref = base.reference if hasattr(base, "reference") else None
+    return base.state, base.time, ref, base.plant_p
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+@pytest.mark.parametrize(
+    "options",
+    [
+        "state",
+        {"bogus": 1},
+        {"state": [0.0, 1.0]},
+        {"state": "abc"},
+        {"reference": (0, 0)},
+        {"reference": (np.nan, 0, 1)},
+        {"reference": lambda t: (0.0, 0.0)},
+    ],
+    ids=["str", "unknown", "short-state", "str-state", "short-ref", "nan-ref", "bad-callable"],
+)
+def test_a_rejected_reset_changes_nothing(env_id, options):
+    env = gym.make(env_id, randomize={"g": 0.1})
+    env.reset(seed=3)
+    env.step(env.action_space.sample() * 0 + np.asarray(env.unwrapped.model.u_max * 0.5, "f4"))
+    before = _snapshot(env)
+    with pytest.raises((ValueError, TypeError)) as exc:
+        env.reset(seed=5, options=options)
+    assert "reset" in str(exc.value) or "state" in str(exc.value) or "reference" in str(exc.value)
+    for a, b in zip(_snapshot(env), before, strict=True):
+        np.testing.assert_array_equal(a, b)
+    obs, _ = env.reset(seed=1)  # and it is still usable
+    assert np.all(np.isfinite(obs))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "kind", "match"),
+    [
+        ({"dt": "0.02"}, TypeError, "dt must be a real number"),
+        ({"dt": np.inf}, ValueError, r"dt must be a finite number in \(0, 10\]"),
+        ({"substeps": np.inf}, ValueError, r"substeps must be an integer in \[1, 1000\]"),
+        ({"substeps": 10**5}, ValueError, "substeps"),
+        ({"init_noise": 1e300}, ValueError, "init_noise"),
+        ({"dq_max": (np.nan, 5.0)}, ValueError, "dq_max must be finite"),
+        ({"dq_max": "7.8"}, TypeError, "dq_max"),
+        ({"u_max": []}, TypeError, "u_max"),
+        ({"obs_noise_std": [0.1, 0.1, 0.1]}, ValueError, r"obs_noise_std must have shape \(4,\)"),
+        ({"randomize": "m1"}, TypeError, "randomize must be a mapping"),
+        ({"randomize": {"dq_max": 0.1}}, ValueError, "only scalar numeric"),
+        ({"plant_params": "m"}, TypeError, "params"),
+        ({"velocity_penalty": 1e300}, ValueError, "velocity_penalty"),
+    ],
+)
+def test_bad_pendubot_arguments_raise_the_right_error(kwargs, kind, match):
+    with pytest.raises(kind, match=match):
+        gym.make("nmpc_gym/Pendubot-v0", **kwargs)
+
+
+def test_plant_params_as_a_mapping_and_render_mode_type():
+    env = gym.make("nmpc_gym/Crazyflie-v0", plant_params={})  # was AttributeError
+    assert env.unwrapped.plant_params == env.unwrapped.model.params
+    env = gym.make("nmpc_gym/Crazyflie-v0", plant_params={"m": 0.04})
+    assert env.unwrapped.plant_params.m == 0.04
+    with pytest.raises(TypeError, match="render_mode"):
+        CrazyflieEnv(render_mode=1)  # (gym.make itself calls render_mode.endswith first)
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_reset_state_outside_the_valid_range_is_rejected(env_id):
+    env = gym.make(env_id)
+    m = env.unwrapped.model
+    _, hi = m.state_range
+    x = m.equilibrium()[0].copy()
+    i = int(np.argmax(np.isfinite(hi) & (hi < 1e6)))  # a velocity-like component
+    x[i] = hi[i] * 1.01
+    with pytest.raises(ValueError, match=r"outside its valid range"):
+        env.reset(options={"state": x})
+    x[i] = 1e300
+    with pytest.raises(ValueError, match=m.state_names[i].split()[0]):
+        env.reset(options={"state": x})
+
+
+def test_a_diverging_integration_terminates_with_the_last_valid_state():
+    # a single 20 ms ERK4 step at 150 rad/s is unstable: the state runs away within steps
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.02, substeps=1)
+    env.reset(seed=0, options={"state": [-np.pi, 0.0, 150.0, -150.0]})
+    m = env.unwrapped.model
+    with pytest.warns(UserWarning, match="the episode is terminated"):
+        for _ in range(200):
+            x_prev = env.unwrapped.state
+            obs, r, term, _, info = env.step(np.zeros(1, dtype=np.float32))
+            assert np.all(np.isfinite(obs)) and np.isfinite(r)
+            if term:
+                break
+    assert term
+    assert info["nonfinite_state"] or info["state_out_of_range"]
+    np.testing.assert_array_equal(info["state"], x_prev)  # the last valid state is kept
+    assert m.in_state_range(env.unwrapped.state)
+
+
+def test_quadrotor_nonfinite_step_is_a_crash_with_the_last_valid_state():
+    env = gym.make("nmpc_gym/Crazyflie-v0", arena=BIG_ARENA, max_tilt=np.pi)
+    base = env.unwrapped
+    x = base.model.hover((0.0, 0.0, 1.0))[0]
+    x[10:13] = (480.0, -480.0, 480.0)  # inside the range, leaves it within a step or two
+    env.reset(seed=0, options={"state": x})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for _ in range(50):
+            obs, r, term, _, info = env.step(np.full(4, 22.0, dtype=np.float32))
+            assert np.all(np.isfinite(obs)) and np.isfinite(r)
+            if term:
+                break
+    assert term
+    if info["nonfinite_state"] or info["state_out_of_range"]:
+        assert info["crash"] in ("non-finite", "out-of-range")
+    assert base.model.in_state_range(base.state)
+
+
+@pytest.mark.parametrize("env_id", QUAD_IDS)
+def test_a_callable_reference_is_checked_at_every_evaluation(env_id):
+    env = gym.make(env_id)
+    base = env.unwrapped
+    u = base.model.hover()[1]
+    env.reset(
+        seed=0, options={"reference": lambda t: (0.0, 0.0, 1.0) if t < 0.02 else (np.nan, 0, 1)}
+    )
+    env.step(u)  # t = 0.015: fine
+    before = _snapshot(env)
+    with pytest.raises(ValueError, match=r"reference\(0.03\) must be finite"):
+        env.step(u)
+    for a, b in zip(_snapshot(env), before, strict=True):  # the rejected step changed nothing
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="reference"):
+        env.reset(options={"reference": (1e300, 0.0, 1.0)})  # was reward -inf
+    obs, _ = env.reset(seed=1)
+    assert np.all(np.isfinite(obs))
+
+
+@pytest.mark.parametrize("env_id", ENV_IDS)
+def test_applied_action_is_exactly_inside_the_float32_space(env_id):
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    sp, m = env.action_space, env.unwrapped.model
+    for a in (m.u_max * 2, m.u_min * 2 - 1, sp.high.astype(np.float64), m.u_max, m.u_min):
+        info = env.step(np.asarray(a, dtype=np.float64))[4]
+        ap = info["applied_action"]
+        assert np.all(ap <= sp.high.astype(np.float64)) and np.all(ap >= sp.low.astype(np.float64))
+        assert np.all(ap <= m.u_max) and np.all(ap >= m.u_min)
+        assert sp.contains(ap.astype(np.float32))

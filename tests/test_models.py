@@ -477,3 +477,53 @@ def test_crazyflie_max_stable_step_from_the_norm_correction_eigenvalue():
         assert lam.min() == pytest.approx(-2 * k, rel=1e-6)
         assert m.max_stable_step() == pytest.approx(ERK4_STABILITY_REAL / (2 * k), rel=1e-15)
     assert Crazyflie(quat_gain=0.0).max_stable_step() == np.inf
+
+
+# ----------------------------------------------------------------------------- reliability
+def test_check_state_enforces_the_valid_range_and_types():
+    m = Pendubot()
+    np.testing.assert_array_equal(m.check_state([0, 0, 499.0, -499.0]), [0, 0, 499.0, -499.0])
+    with pytest.raises(ValueError, match=r"dq1 \[rad/s\] = 1000 is outside its valid range"):
+        m.check_state([0, 0, 1e3, 0])
+    with pytest.raises(TypeError, match="state"):
+        m.check_state("abcd")
+    with pytest.raises(ValueError, match="too large for a float"):
+        m.check_state(np.array([0, 0, 0, 10**400], dtype=object))
+    assert m.check_state([0, 0, 1e3, 0], in_range=False)[2] == 1e3
+    cf = Crazyflie()
+    with pytest.raises(ValueError, match="quaternion"):
+        cf.check_state(np.zeros(13))
+    for model in (m, cf, MikroKopter()):
+        x = model.equilibrium()[0]
+        assert model.in_state_range(x) and float(model.state_valid(x)) == 1.0
+        assert float(model.state_valid(x + np.nan)) == 0.0
+        lo, hi = model.state_range
+        assert np.all(lo < x) and np.all(x < hi)
+
+
+@pytest.mark.parametrize(
+    ("cls", "kwargs", "kind", "match"),
+    [
+        (PendubotParams, {"dq_max": (np.nan, 5.0)}, ValueError, "dq_max must be finite"),
+        (PendubotParams, {"dq_max": "7.8"}, TypeError, "dq_max"),
+        (PendubotParams, {"m1": "0.2"}, TypeError, "m1 must be a real number"),
+        (PendubotParams, {"g": 1e300}, ValueError, r"g must be a finite number in \[1e-12"),
+        (CrazyflieParams, {"m": 1e-300}, ValueError, "m must be"),
+        (CrazyflieParams, {"quat_gain": np.inf}, ValueError, "quat_gain"),
+        (MikroKopterParams, {"m": 1e6}, ValueError, "hover speed"),
+        (MikroKopterParams, {"J_m": None}, TypeError, "J_m"),
+    ],
+)
+def test_parameters_are_validated(cls, kwargs, kind, match):
+    with pytest.raises(kind, match=match):
+        cls(**kwargs)
+
+
+def test_substeps_and_dt_are_bounded():
+    m = Pendubot()
+    with pytest.raises(ValueError, match=r"steps must be an integer in \[1, 1000\]"):
+        m.discretize(0.01, 10**5)
+    with pytest.raises(ValueError, match="dt"):
+        m.discretize(1e300, 1)
+    with pytest.raises(TypeError, match="dt"):
+        m.discretize("0.01", 1)
