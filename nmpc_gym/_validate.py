@@ -8,12 +8,12 @@ The contract (README "Guarantees"): a bad argument raises **before any state cha
   range, wrong shape, unknown option),
 
 and the message names the argument, the accepted range and the value received, e.g.
-``PendubotEnv: dt must be a finite number in (0, 10], got inf``.
+``PendubotEnv: dt must be a finite number in [1e-06, 10], got inf``.
 
 Callers validate everything first and only then assign (validate-then-mutate), so an
 object that rejected a call is as usable as before it.
 
->>> as_finite_float("dt", 0.02, 0.0, 10.0, lo_open=True, where="PendubotEnv")
+>>> as_finite_float("dt", 0.02, 1e-6, 10.0, where="PendubotEnv")
 0.02
 >>> as_int("substeps", 10**6, 1, 10_000, where="PendubotEnv")
 Traceback (most recent call last):

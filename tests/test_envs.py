@@ -685,7 +685,7 @@ def test_a_rejected_reset_changes_nothing(env_id, options):
     ("kwargs", "kind", "match"),
     [
         ({"dt": "0.02"}, TypeError, "dt must be a real number"),
-        ({"dt": np.inf}, ValueError, r"dt must be a finite number in \(0, 10\]"),
+        ({"dt": np.inf}, ValueError, r"dt must be a finite number in \[1e-06, 10\]"),
         ({"substeps": np.inf}, ValueError, r"substeps must be an integer in \[1, 1000\]"),
         ({"substeps": 10**5}, ValueError, "substeps"),
         ({"init_noise": 1e300}, ValueError, "init_noise"),

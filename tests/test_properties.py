@@ -247,7 +247,7 @@ def prop_make(n: int):
             env = make(env_id, **{name: value})
         except CLEAN as exc:
             keys = list(value) if isinstance(value, dict) else []
-            clean_error(exc, name, *map(str, keys))
+            clean_error(exc, name, *map(str, keys), *(repr(k)[1:-1] for k in keys))
             return
         env.reset(seed=0)
         for _ in range(5):

@@ -57,6 +57,8 @@ __all__ = ["ModelEnv"]
 
 _isfinite = math.isfinite
 
+#: Shortest control period accepted [s] (1 us; the render rate is 1 / dt).
+MIN_DT = 1e-6
 #: Largest measurement-noise standard deviation accepted (state units).
 MAX_OBS_NOISE = 1e6
 #: Largest relative standard deviation of domain randomisation.
@@ -104,7 +106,7 @@ class ModelEnv(gym.Env, ABC):
         render_mode: str | None = None,
     ) -> None:
         where = type(self).__name__
-        dt = as_finite_float("dt", dt, 0.0, MAX_DT, lo_open=True, where=where)
+        dt = as_finite_float("dt", dt, MIN_DT, MAX_DT, where=where)
         substeps = as_int("substeps", substeps, 1, MAX_SUBSTEPS, where=where)
         modes = self.metadata["render_modes"]
         if render_mode is not None and not isinstance(render_mode, str):
