@@ -109,6 +109,7 @@ class Run:
     solve_us: np.ndarray
     fallback: np.ndarray
     max_slack: np.ndarray
+    qp_iter: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
     crash: str = ""
     goal: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -119,7 +120,7 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
     _, info = env.reset(seed=seed)
     planner.reset()
     base = env.unwrapped
-    xs, us, ds, cs, sd, st, fb, sl = [info["state"]], [], [], [], [], [], [], []
+    xs, us, ds, cs, sd, st, fb, sl, qi = [info["state"]], [], [], [], [], [], [], [], []
     ds.append(info["obstacle_distance"])
     cs.append(info["obstacles"]["centre"])
     crash = info["crash"]
@@ -136,6 +137,7 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
         sd.append(info["step_min_obstacle_distance"])
         st.append(res.time_total)
         fb.append(res.fallback)
+        qi.append(res.qp_iter)
         sl.append(max(np.max(res.sl, initial=0.0), np.max(res.su, initial=0.0)))
         crash = info["crash"]
         if trunc:
@@ -144,7 +146,7 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
     return Run(
         label, int(seed), base.scene, base.dt * np.arange(n), np.array(xs), np.array(us),
         np.array(ds), np.array(sd), np.array(cs), np.array(st), np.array(fb, bool),
-        np.array(sl), crash, np.asarray(goal, float),
+        np.array(sl), np.array(qi, int), crash, np.asarray(goal, float),
     )  # fmt: skip
 
 

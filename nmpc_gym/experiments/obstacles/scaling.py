@@ -3,7 +3,9 @@ number per scenario: 4.76 / 7.97 ms for two balls, 8.5 ms in the clutter, acados
 
 For each ``K``: ``nmpc_gym/CrazyflieClutter-v0`` with ``K`` spheres along the way to
 ``p_1^d`` (scene seed 0), the LCL planner with ``K`` slots (every sphere constrained),
-the first :data:`STEPS` samples of the flight (through the cluttered part). Writes
+the first :data:`STEPS` samples of the flight (through the cluttered part). The times are
+bimodal: samples whose unconstrained solution is feasible take the Riccati shortcut
+(~0.4 ms), the others a QP; both medians are reported. Writes
 ``scaling.json``, ``scaling.csv`` and ``scaling.png`` (median, p99, max vs ``K``).
 """
 
@@ -47,9 +49,12 @@ def run(opts: Options) -> dict[str, Any]:
         run_ = simulate(env, planner, 0, steps, f"K={K}", goal)
         m = run_metrics(run_, OBSTACLE_CLEARANCE)
         s = run_.solve_us * 1e-3
+        c = s[run_.qp_iter > 0]  # steps that needed a QP (a constraint active)
         rows.append({
             "obstacles": K,
             "samples": int(s.size),
+            "constrained_samples": int(c.size),
+            "constrained_median_ms": float(np.median(c)) if c.size else None,
             "solve_median_ms": float(np.median(s)),
             "solve_mean_ms": float(s.mean()),
             "solve_p99_ms": float(np.percentile(s, 99)),
@@ -61,9 +66,15 @@ def run(opts: Options) -> dict[str, Any]:
         env.close()
     fig, ax = new_figure(1, 1, figsize=(5.5, 3.6))
     K = [r["obstacles"] for r in rows]
-    for key, ls, lab in (("solve_median_ms", "o-", "median"), ("solve_p99_ms", "s--", "p99"),
-                         ("solve_max_ms", "^:", "max")):  # fmt: skip
-        ax.plot(K, [r[key] for r in rows], ls, label=lab)
+    curves = (
+        ("solve_median_ms", "o-", "median, all samples"),
+        ("constrained_median_ms", "d-", "median, samples with a QP"),
+        ("solve_p99_ms", "s--", "p99"),
+        ("solve_max_ms", "^:", "max"),
+    )
+    for key, ls, lab in curves:
+        ax.plot(K, [np.nan if r[key] is None else r[key] for r in rows], ls, label=lab)
+    ax.set_xticks(K)
     ax.axhline(3.0, color="tab:red", lw=1, alpha=0.6)
     ax.text(K[0], 3.3, "goal p99 3 ms", color="tab:red", fontsize=8)
     ax.axhline(1.0, color="tab:green", lw=1, alpha=0.6)
@@ -78,9 +89,13 @@ def run(opts: Options) -> dict[str, Any]:
     data = {"rows": rows, "steps": steps, "figure": png.name, "environment": environment_info()}
     write_json(opts.out / "scaling.json", data)
     write_rows(opts.out / "scaling.csv", rows)
-    print(f"{'K':>3} {'median':>8} {'p99':>8} {'max':>8} {'fb':>4} {'dmin':>7}")
+    print(f"{'K':>3} {'median':>8} {'med(QP)':>8} {'nQP':>4} {'p99':>8} {'max':>8} {'fb':>4} "
+          f"{'dmin':>7}")  # fmt: skip
     for r in rows:
-        print(f"{r['obstacles']:>3} {r['solve_median_ms']:8.2f} {r['solve_p99_ms']:8.2f} "
-              f"{r['solve_max_ms']:8.1f} {r['fallbacks']:>4} {r['min_distance']:7.4f}")  # fmt: skip
+        cm = r["constrained_median_ms"]
+        print(f"{r['obstacles']:>3} {r['solve_median_ms']:8.2f} "
+              f"{'-' if cm is None else f'{cm:.2f}':>8} {r['constrained_samples']:>4} "
+              f"{r['solve_p99_ms']:8.2f} {r['solve_max_ms']:8.1f} {r['fallbacks']:>4} "
+              f"{r['min_distance']:7.4f}")  # fmt: skip
     print(f"wrote {png}")
     return data
