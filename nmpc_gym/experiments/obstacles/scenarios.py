@@ -267,12 +267,16 @@ def _distance_figure(opts: Options, name: str, results: dict[str, Any]) -> Any:
         tmin, dlo = [], []
         for f, c in FORMULATIONS.items():
             r = sel[f]
-            for j in range(r.distance.shape[1]):
+            D = np.where(np.isfinite(r.distance), r.distance, np.nan)
+            name_f = "LCL" if f == "lcl" else "squared"
+            if D.shape[1] > 2:  # many spheres: the closest one at each instant
+                D = np.nanmin(D, axis=1, keepdims=True)
+            for j in range(D.shape[1]):
                 ls = "-" if j == 0 else ":"
-                d = np.where(np.isfinite(r.distance[:, j]), r.distance[:, j], np.nan)
-                lab = f"{'LCL' if f == 'lcl' else 'squared'}, $b_{j + 1}$"
-                ax.plot(r.t, d, ls, color=c, lw=1.5, label=lab)
-                ins.plot(r.t, d, ls, color=c, lw=1.5)
+                lab = f"{name_f}, closest sphere" if r.distance.shape[1] > 2 else (
+                    f"{name_f}, $b_{j + 1}$")  # fmt: skip
+                ax.plot(r.t, D[:, j], ls, color=c, lw=1.5, label=lab)
+                ins.plot(r.t, D[:, j], ls, color=c, lw=1.5)
             k = int(np.nanargmin(np.where(np.isfinite(r.distance), r.distance, np.nan)) //
                     r.distance.shape[1])  # fmt: skip
             tmin.append(r.t[k])
