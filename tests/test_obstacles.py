@@ -357,7 +357,12 @@ def test_balls_command_quick(tmp_path) -> None:
 
     data = run_experiment("balls", tmp_path, quick=True, show_progress=False, scenes=1,
                           codegen=False)  # fmt: skip
-    assert {r["formulation"] for r in data["summary"]} == {"lcl", "squared", "reference"}
+    assert {r["formulation"] for r in data["summary"]} == {
+        "lcl",
+        "lcl_tight",
+        "squared",
+        "reference",
+    }
     for name in ("balls.json", "balls.csv", "balls_scenes.json", "balls_trajectories.png"):
         assert (tmp_path / name).exists()
 
