@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._validate import as_finite_float, as_vector
 from nmpc_gym.models.base import Model
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
@@ -166,11 +167,13 @@ class SafetyFilter:
                 "adapt it with nmpc_gym.policies.as_policy"
             )
         h = ocp.dt
-        period = float(h[0]) if period is None else float(period)
-        if not (math.isfinite(period) and period > 0):
-            raise ValueError(f"SafetyFilter: period must be positive and finite, got {period}")
-        if not (math.isfinite(tol) and tol >= 0):
-            raise ValueError(f"SafetyFilter: tol must be >= 0 and finite, got {tol}")
+        where = "SafetyFilter"
+        period = (
+            float(h[0])
+            if period is None
+            else as_finite_float("period", period, 0.0, 1e3, lo_open=True, where=where)
+        )
+        tol = as_finite_float("tol", tol, 0.0, where=where)
         self.model, self.ocp, self.policy = model, ocp, policy
         self.period, self.warm_start, self.tol = period, warm_start, float(tol)
         self._uniform = bool(np.all(h == h[0]))
@@ -390,23 +393,16 @@ class SafetyFilter:
 
     # ------------------------------------------------------------------ internals
     def _check_state(self, x: Any) -> np.ndarray:
-        try:
-            arr = np.asarray(x, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"SafetyFilter: state must be numeric of shape ({self.model.nx},), got {x!r}"
-            ) from exc
-        if arr.size != self.model.nx:
-            raise ValueError(
-                f"SafetyFilter: expected a state of shape ({self.model.nx},), got {arr.shape}"
-            )
-        return arr.reshape(self.model.nx)
+        # non-finite entries pass: a broken estimate makes the solver fall back
+        return as_vector("x", x, self.model.nx, allow_nan=True, where="SafetyFilter")
 
     def _check_params(self, params: Any) -> np.ndarray:
         n_p, rows = self.ocp.n_p, self.ocp.N + 1
+        if params is None or isinstance(params, str | bytes | dict):
+            raise TypeError(f"SafetyFilter: params must be numeric, got {type(params).__name__}")
         try:
             P = np.asarray(params, dtype=float)
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"SafetyFilter: params must be numeric, got {params!r}") from exc
         if P.ndim <= 1 and P.size == n_p:
             P = np.tile(P.reshape(1, n_p), (rows, 1))
@@ -419,19 +415,7 @@ class SafetyFilter:
         return P
 
     def _check_proposal(self, proposal: Any) -> np.ndarray:
-        nu = self.model.nu
-        try:
-            a = np.asarray(proposal, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(
-                f"SafetyFilter: proposal must be numeric of shape ({nu},), got {proposal!r}"
-            ) from exc
-        if a.size != nu or a.ndim > 2:
-            raise ValueError(f"SafetyFilter: expected a proposal of shape ({nu},), got {a.shape}")
-        a = a.reshape(nu)
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"SafetyFilter: proposal must be finite, got {a.tolist()}")
-        return a
+        return as_vector("proposal", proposal, self.model.nu, where="SafetyFilter")
 
     def _rollout_hold(self, x: np.ndarray, a: np.ndarray) -> None:
         """Reference = the model driven by the proposed input held over the horizon.

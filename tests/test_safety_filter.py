@@ -176,7 +176,7 @@ def test_bad_actions_raise(bad):
     f = make()
     f.reset(seed=0)
     x = f.unwrapped.state
-    with pytest.raises(ValueError, match="proposal"):
+    with pytest.raises((ValueError, TypeError), match="proposal"):
         f.step(bad)
     np.testing.assert_array_equal(f.unwrapped.state, x)  # rejected before anything moved
     f.step([0.0])  # and the filter is still usable
