@@ -85,9 +85,12 @@ def filter_ocp(
     """
     from nmpc_gym.presets import preset_for
 
+    period = as_finite_float("period", period, 0.0, 1e3, lo_open=True, where="filter_ocp")
     if dt is None:
         dt, default_steps = float(period), int(substeps)
     else:
+        arr = as_vector("dt", dt if np.ndim(dt) else [dt], None, 0.0, 1e3, where="filter_ocp")
+        dt = arr if np.ndim(dt) else float(arr[0])
         h = float(period) / int(substeps)
         default_steps = max(1, math.ceil(float(np.max(dt)) / h - 1e-9))
     return preset_for(model).ocp(

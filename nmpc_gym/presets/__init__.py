@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from nmpc_gym._validate import as_vector
 from nmpc_gym.models.base import Model
 from nmpc_gym.nmpc.ocp import OCP
 
@@ -43,9 +44,7 @@ def soft_state_limits(model: Model, rho: float | np.ndarray, slack: str = "l2") 
     n = len(lim)
     if n == 0:
         return {}
-    w = np.broadcast_to(np.asarray(rho, dtype=float), (n,)).copy()
-    if not np.all(np.isfinite(w)) or np.any(w < 0):
-        raise ValueError(f"rho: expected finite penalties >= 0, got {rho!r}")
+    w = as_vector("rho", rho, n, 0.0, broadcast=True, where="soft_state_limits")
     z = np.zeros(n)
     quad, lin = (w, z) if slack == "l2" else (z, w)
     return {
