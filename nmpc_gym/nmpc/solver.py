@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._validate import as_bool, as_finite_float, as_int, as_mapping, as_vector
 from nmpc_gym.nmpc.codegen import compile_function
 from nmpc_gym.nmpc.condensing import (
     CONDENSED_OUTPUTS,
@@ -209,6 +210,13 @@ class RTISolver:
         time_budget_us: float | None = None,
         c_glue: bool = True,
     ) -> None:
+        # issue 14: argument types first (TypeError), before anything is built
+        for key, val in (("qp_solver", qp_solver), ("condensing", condensing)):
+            if not isinstance(val, str):
+                raise TypeError(f"RTISolver.{key}: expected a string, got {val!r}")
+        codegen = as_bool("codegen", codegen, where="RTISolver")
+        shift = as_bool("shift", shift, where="RTISolver")
+        qp_options = as_mapping("qp_options", qp_options, where="RTISolver") or None
         if not isinstance(ocp, OCP):
             raise ValueError(f"RTISolver.ocp: expected an OCP, got {type(ocp).__name__}")
         if qp_solver not in QP_SOLVERS:
@@ -708,6 +716,8 @@ class RTISolver:
     def step(self, x0: Any) -> RTIResult:
         """One RTI: :meth:`prepare` then :meth:`feedback` (times of both in the result)."""
         t0 = time.perf_counter()
+        if type(x0) is not np.ndarray or x0.dtype != np.float64:  # issue 14: types
+            x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.step")
         x0a = _as_state(x0, self.nx)
         if not self._initialized and np.all(np.isfinite(x0a)):
             self.reset(x0a)
@@ -758,6 +768,10 @@ class RTISolver:
                 res.fallback = True
         return res
 
+    #: Largest ``max_iter`` of :meth:`solve` (bounded work; 10000 Pendubot SQP iterations
+    #: take a few seconds).
+    MAX_SQP_ITER = 10_000
+
     def solve(
         self, x0: Any, tol: float = 1e-10, max_iter: int = 200, line_search: bool = False
     ) -> RTIResult:
@@ -772,6 +786,11 @@ class RTISolver:
         below ``tol``; otherwise ``status == "max_iter"`` (the iterate is kept).
         """
         t0 = time.perf_counter()
+        # issue 14: bounded work and argument types (ValueError / TypeError naming them)
+        tol = as_finite_float("tol", tol, 0.0, 1e6, where="RTISolver.solve")
+        max_iter = as_int("max_iter", max_iter, 1, self.MAX_SQP_ITER, where="RTISolver.solve")
+        line_search = as_bool("line_search", line_search, where="RTISolver.solve")
+        x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.solve")
         x0 = _as_state(x0, self.nx)
         if not np.all(np.isfinite(x0)):
             return self._fallback(RTIStatus.NAN_INPUT, t0, 0.0, 0, False)
