@@ -18,7 +18,7 @@ import numpy as np
 
 from nmpc_gym.control.references import Trajectory, TrajoptResult, optimize_trajectory
 from nmpc_gym.models.quadrotor import Crazyflie
-from nmpc_gym.nmpc.constraints import ObstacleConstraints
+from nmpc_gym.nmpc.constraints import ObstacleConstraints, tightened_clearance
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
 from nmpc_gym.policies.lqr import LQR, quaternion_state_map
