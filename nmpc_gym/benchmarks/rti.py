@@ -41,6 +41,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from nmpc_gym.envs.quadrotor import QuadrotorEnv
 from nmpc_gym.models import Crazyflie, Pendubot
 from nmpc_gym.nmpc import OCP, RTISolver, solve_ocp_ipopt
 from nmpc_gym.presets.crazyflie import crazyflie_ocp
@@ -195,7 +196,7 @@ def bench_crazyflie(
 ) -> list[dict[str, Any]]:
     """Crazyflie OCP (5.1), a 0.5 m position step from hover; IPOPT on the same OCP."""
     model = Crazyflie()
-    sim = model.simulator(0.015)
+    sim = model.simulator(QuadrotorEnv.DEFAULT_DT)  # the env's period, as crazyflie_ocp
     x_h, u_h = model.hover()
     x_goal, _ = model.hover((0.5, -0.5, 0.5))
     out = []
@@ -293,7 +294,7 @@ def bench_sphere(
 ) -> list[dict[str, Any]]:
     """The Crazyflie 0.5 m step past the soft sphere of :func:`sphere_ocp`."""
     model = Crazyflie()
-    sim = model.simulator(0.015)
+    sim = model.simulator(QuadrotorEnv.DEFAULT_DT)  # the env's period, as crazyflie_ocp
     x_h, u_h = model.hover()
     x_goal, _ = model.hover((0.5, -0.5, 0.5))
     ocp = sphere_ocp(N, model)

@@ -26,6 +26,7 @@ and ``env.unwrapped.obstacles``, a controller predicts them with
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -93,14 +94,17 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         self._ball_trails: list[list[np.ndarray]] = []
 
     # ---------------------------------------------------------------- scene hooks
-    def _generate_scene(self) -> dict[str, Any]:  # pragma: no cover - abstract
-        raise NotImplementedError
+    @abstractmethod
+    def _generate_scene(self) -> dict[str, Any]:
+        """A new seeded scene from ``np_random`` (the subclass' obstacle layout)."""
 
-    def _check_scene(self, scene: dict[str, Any]) -> dict[str, Any]:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _check_scene(self, scene: dict[str, Any]) -> dict[str, Any]:
+        """Validate a scene given as ``reset(options={"scene": ...})``; return it."""
 
-    def _obstacles_at(self, t: float) -> ObstacleSet:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def _obstacles_at(self, t: float) -> ObstacleSet:
+        """The obstacles at time ``t`` [s] of the episode."""
 
     # ---------------------------------------------------------------- API
     @property
