@@ -21,8 +21,10 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym.models.quadrotor import Quadrotor
+from nmpc_gym.nmpc.ocp import OCP
+from nmpc_gym.presets import Preset
 
-__all__ = ["FlightLimits", "flight_limit_options"]
+__all__ = ["FlightLimits", "QuadrotorPreset", "flight_limit_options"]
 
 
 @dataclass(frozen=True)
@@ -138,3 +140,58 @@ def flight_limit_options(
         "zl_e": np.full(nb, float(limits.rho)),
         "zu_e": np.full(nb, float(limits.rho)),
     }
+
+
+class QuadrotorPreset(Preset):
+    """What the quadrotor presets share: a hover reference, the flight envelope (soft,
+    exact L1) on top of the model's input bounds and state limits, the env's arena as
+    geofence, and per mode the weights of :meth:`weights`.
+
+    Subclasses set the state indices (:attr:`POS_IDX`, :attr:`VEL_IDX`, :attr:`RATE_IDX`)
+    and :meth:`weights`; ``limits=False`` in :meth:`ocp` drops the envelope.
+
+    Args:
+        limits: the default envelope (a :class:`FlightLimits`).
+    """
+
+    POS_IDX: tuple[int, int, int] = (0, 1, 2)
+    VEL_IDX: tuple[int, int, int]
+    RATE_IDX: tuple[int, int, int]
+
+    def __init__(self, limits: FlightLimits | None = None) -> None:
+        self.limits = FlightLimits() if limits is None else limits
+
+    def env_options(self, env: Any) -> dict[str, Any]:
+        arena = getattr(env, "arena", None)
+        return {} if arena is None else {"arena": np.asarray(arena, dtype=float)}
+
+    def weights(self, model: Quadrotor, mode: str) -> dict[str, Any]:
+        """``W`` / ``W_e`` for ``mode`` (none: the generic identity weights)."""
+        return {}
+
+    def envelope_options(self, model: Quadrotor, limits: FlightLimits) -> dict[str, Any]:
+        """The OCP options of ``limits`` for ``model`` (subclasses may tighten them)."""
+        return flight_limit_options(
+            model, limits, vel_idx=self.VEL_IDX, rate_idx=self.RATE_IDX, pos_idx=self.POS_IDX
+        )
+
+    def ocp(  # type: ignore[override]
+        self,
+        model: Quadrotor,
+        *,
+        position: Any = (0.0, 0.0, 0.0),
+        mode: str = "reference",
+        limits: FlightLimits | bool | None = None,
+        arena: Any = None,
+        **kw: Any,
+    ) -> OCP:
+        x_eq, u_eq = model.hover(tuple(position))
+        for k, v in self.weights(model, mode).items():
+            kw.setdefault(k, v)
+        kw.setdefault("yref", np.concatenate([x_eq, u_eq]))
+        kw.setdefault("yref_e", x_eq)
+        if limits is not False:
+            env_limits = (self.limits if limits in (None, True) else limits).with_arena(arena)
+            for k, v in self.envelope_options(model, env_limits).items():
+                kw.setdefault(k, v)
+        return super().ocp(model, mode=mode, **kw)

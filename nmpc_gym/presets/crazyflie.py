@@ -22,8 +22,8 @@ from nmpc_gym.nmpc.constraints import ObstacleConstraints, tightened_clearance
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
 from nmpc_gym.policies.lqr import LQR, quaternion_state_map
-from nmpc_gym.presets import Preset, register_preset
-from nmpc_gym.presets._quadrotor import FlightLimits, flight_limit_options
+from nmpc_gym.presets import register_preset
+from nmpc_gym.presets._quadrotor import FlightLimits, QuadrotorPreset, flight_limit_options
 from nmpc_gym.references import position_reference
 
 __all__ = [
@@ -64,59 +64,27 @@ def crazyflie_weights() -> tuple[np.ndarray, np.ndarray]:
 POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (7, 8, 9), (10, 11, 12)
 
 
-class CrazyfliePreset(Preset):
+class CrazyfliePreset(QuadrotorPreset):
     """The Crazyflie's filter OCP: the model's input bounds (hard) and the flight envelope
     :class:`~nmpc_gym.presets._quadrotor.FlightLimits` (soft, exact L1: tilt, body rates,
     speed, floor, the env's arena as geofence); N = 10 intervals of the env's period (at
-    N = 20 the condensed QP with two slack variables per soft row exceeds DAQP's
-    iteration limit and ~150 ms per step, measured; soft-constraint scaling is issue 9).
+    N = 20 the constrained steps cost ~5 ms, measured).
 
     ``mode="reference"`` tracks a rollout with the weights of sec. 5.4.3 (OCP (5.1));
     ``mode="action"`` (minimal intervention) weighs the proposed input only, the states
     lightly (``1e-3``), so a random proposal is changed only as much as the envelope
     needs. ``limits=False`` gives the thesis' OCP (5.1) with input bounds only.
-
-    Args:
-        limits: the default envelope (a :class:`FlightLimits`).
     """
 
     N = 10
+    VEL_IDX, RATE_IDX = VEL_IDX, RATE_IDX
 
-    def __init__(self, limits: FlightLimits | None = None) -> None:
-        self.limits = FlightLimits() if limits is None else limits
-
-    def env_options(self, env: Any) -> dict[str, Any]:
-        arena = getattr(env, "arena", None)
-        return {} if arena is None else {"arena": np.asarray(arena, dtype=float)}
-
-    def ocp(  # type: ignore[override]
-        self,
-        model: Crazyflie,
-        *,
-        position: Any = (0.0, 0.0, 0.0),
-        mode: str = "reference",
-        limits: FlightLimits | bool | None = None,
-        arena: Any = None,
-        **kw: Any,
-    ) -> OCP:
-        x_eq, u_eq = model.hover(tuple(position))
+    def weights(self, model: Crazyflie, mode: str) -> dict[str, Any]:  # type: ignore[override]
         if mode == "action":
             W = np.diag(np.concatenate([np.full(model.nx, 1e-3), np.full(model.nu, 1e-2)]))
-            W_e = np.diag(np.full(model.nx, 1e-3))
-        else:
-            W, W_e = crazyflie_weights()
-        kw.setdefault("W", W)
-        kw.setdefault("W_e", W_e)
-        kw.setdefault("yref", np.concatenate([x_eq, u_eq]))
-        kw.setdefault("yref_e", x_eq)
-        if limits is not False:
-            env_limits = (self.limits if limits in (None, True) else limits).with_arena(arena)
-            opts = flight_limit_options(
-                model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
-            )
-            for k, v in opts.items():
-                kw.setdefault(k, v)
-        return super().ocp(model, mode=mode, **kw)
+            return {"W": W, "W_e": np.diag(np.full(model.nx, 1e-3))}
+        W, W_e = crazyflie_weights()
+        return {"W": W, "W_e": W_e}
 
 
 def crazyflie_ocp(

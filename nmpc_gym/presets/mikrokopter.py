@@ -15,9 +15,8 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym.models.quadrotor import MikroKopter
-from nmpc_gym.nmpc.ocp import OCP
-from nmpc_gym.presets import Preset, register_preset
-from nmpc_gym.presets._quadrotor import FlightLimits, flight_limit_options
+from nmpc_gym.presets import register_preset
+from nmpc_gym.presets._quadrotor import FlightLimits, QuadrotorPreset
 
 __all__ = ["MikroKopterPreset"]
 
@@ -25,12 +24,8 @@ __all__ = ["MikroKopterPreset"]
 POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (6, 7, 8), (9, 10, 11)
 
 
-class MikroKopterPreset(Preset):
-    """Hover reference, soft rotor-speed bounds and flight envelope, N = 10.
-
-    N = 10 (150 ms at 15 ms): at N = 20 the condensed QP with its soft rows per stage
-    (two slack variables each) exceeds DAQP's iteration limit when a rotor is driven into
-    its bound (measured; the soft-constraint scaling of the engine is issue 9).
+class MikroKopterPreset(QuadrotorPreset):
+    """Hover reference, soft rotor-speed bounds and flight envelope, N = 10 (150 ms).
 
     Args:
         limits: the default envelope (a :class:`FlightLimits`).
@@ -39,47 +34,26 @@ class MikroKopterPreset(Preset):
     """
 
     N = 10
+    VEL_IDX, RATE_IDX = VEL_IDX, RATE_IDX
 
     def __init__(self, limits: FlightLimits | None = None, rotor_min: float = 0.3) -> None:
         if not 0 <= rotor_min < 1:
             raise ValueError(f"MikroKopterPreset.rotor_min must be in [0, 1), got {rotor_min}")
-        self.limits = FlightLimits() if limits is None else limits
+        super().__init__(limits)
         self.rotor_min = float(rotor_min)
 
-    def env_options(self, env: Any) -> dict[str, Any]:
-        arena = getattr(env, "arena", None)
-        return {} if arena is None else {"arena": np.asarray(arena, dtype=float)}
+    def weights(self, model: MikroKopter, mode: str) -> dict[str, Any]:  # type: ignore[override]
+        if mode != "action":
+            return {}
+        scale = np.concatenate([np.full(model.nx, 1e-3), np.full(model.nu, 1.0)])
+        return {"W": np.diag(scale), "W_e": np.diag(np.full(model.nx, 1e-3))}
 
-    def ocp(  # type: ignore[override]
-        self,
-        model: MikroKopter,
-        *,
-        position: Any = (0.0, 0.0, 0.0),
-        mode: str = "reference",
-        limits: FlightLimits | bool | None = None,
-        arena: Any = None,
-        **kw: Any,
-    ) -> OCP:
-        x_eq, u_eq = model.hover(tuple(position))
-        if mode == "action":
-            scale = np.concatenate([np.full(model.nx, 1e-3), np.full(model.nu, 1.0)])
-            kw.setdefault("W", np.diag(scale))
-            kw.setdefault("W_e", np.diag(np.full(model.nx, 1e-3)))
-        kw.setdefault("yref", np.concatenate([x_eq, u_eq]))
-        kw.setdefault("yref_e", x_eq)
-        if limits is not False:
-            env_limits = (self.limits if limits in (None, True) else limits).with_arena(arena)
-            opts = flight_limit_options(
-                model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
-            )
-            # keep the rotors away from a stall: Omega >= rotor_min * hover speed
-            rotors = [opts["idxbx"].index(i) for i in model.state_limits.idx]
-            opts["lbx"][rotors] = np.maximum(
-                opts["lbx"][rotors], self.rotor_min * model.hover_speed
-            )
-            for k, v in opts.items():
-                kw.setdefault(k, v)
-        return super().ocp(model, mode=mode, **kw)
+    def envelope_options(self, model: MikroKopter, limits: FlightLimits) -> dict[str, Any]:
+        opts = super().envelope_options(model, limits)
+        # keep the rotors away from a stall: Omega >= rotor_min * hover speed
+        rotors = [opts["idxbx"].index(i) for i in model.state_limits.idx]
+        opts["lbx"][rotors] = np.maximum(opts["lbx"][rotors], self.rotor_min * model.hover_speed)
+        return opts
 
 
 register_preset(MikroKopter, MikroKopterPreset())
