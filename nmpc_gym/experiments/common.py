@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import math
 import os
 import platform
+import textwrap
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -149,3 +151,60 @@ def environment_info() -> dict[str, Any]:
         "cpu": cpu_id(),
         "load_average": load,
     }
+
+
+# ----------------------------------------------------------------------------- command lines
+def experiment_epilog(experiments: Mapping[str, Any], width: int = 88) -> str:
+    """The experiments of a command and their ``help``, wrapped with a hanging indent."""
+    pad = max(len(n) for n in experiments) + 4
+    items = [*((n, e.help) for n, e in experiments.items()), ("all", "every experiment above")]
+    lines = ["experiments:"]
+    for n, text in items:
+        first = f"  {n:<{pad - 2}}"
+        lines += textwrap.wrap(text, width, initial_indent=first, subsequent_indent=" " * pad)
+    return "\n".join(lines)
+
+
+def add_experiment_arguments(
+    p: argparse.ArgumentParser,
+    experiments: Mapping[str, Any],
+    description: str,
+    default_out: str,
+    quick_help: str,
+) -> None:
+    """The options every experiment command shares: ``NAME`` (or ``all``), ``--out``,
+    ``--quick``, ``--no-codegen``, ``--no-progress``; the experiments in the epilog."""
+    p.description = textwrap.fill(description, 88)
+    p.epilog = experiment_epilog(experiments)
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.add_argument(
+        "name",
+        choices=[*experiments, "all"],
+        metavar="NAME",
+        help=f"experiment to run: {', '.join(experiments)} or all (see below)",
+    )
+    p.add_argument(
+        "--out",
+        default=default_out,
+        help="output folder of the PNG, JSON and CSV files (default: %(default)s)",
+    )
+    p.add_argument("--quick", action="store_true", help=quick_help)
+    p.add_argument(
+        "--no-codegen",
+        action="store_true",
+        help="evaluate the NMPC's CasADi functions in the CasADi VM instead of compiled C",
+    )
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
+
+def selected_experiments(command: str, name: str, experiments: Mapping[str, Any]) -> list[str]:
+    """``[name]``, or every experiment for ``"all"``.
+
+    Raises:
+        ValueError: for an unknown experiment name.
+    """
+    if name != "all" and name not in experiments:
+        raise ValueError(
+            f"{command}: unknown experiment {name!r}; choose from {[*experiments, 'all']}"
+        )
+    return list(experiments) if name == "all" else [name]

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import textwrap
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -80,38 +79,14 @@ DESCRIPTION = (
 )
 
 
-def _epilog(width: int = 88) -> str:
-    """The experiments and their help, wrapped with a hanging indent."""
-    pad = max(len(n) for n in EXPERIMENTS) + 4
-    items = [*((n, e.help) for n, e in EXPERIMENTS.items()), ("all", "every experiment above")]
-    lines = ["experiments:"]
-    for n, text in items:
-        first = f"  {n:<{pad - 2}}"
-        lines += textwrap.wrap(text, width, initial_indent=first, subsequent_indent=" " * pad)
-    return "\n".join(lines)
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``nmpc-gym crazyflie`` (the experiments are listed in the epilog)."""
-    p.description = textwrap.fill(DESCRIPTION, 88)
-    p.epilog = _epilog()
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.add_argument(
-        "name",
-        choices=[*EXPERIMENTS, "all"],
-        metavar="NAME",
-        help=f"experiment to run: {', '.join(EXPERIMENTS)} or all (see below)",
-    )
-    p.add_argument(
-        "--out",
-        default="results/crazyflie",
-        help="output folder of the PNG, JSON and CSV files (default: %(default)s)",
-    )
-    p.add_argument(
-        "--quick",
-        action="store_true",
-        help="seconds-long version: short horizons, runs and steps (used by the tests)",
-    )
+    from nmpc_gym.experiments.common import add_experiment_arguments
+
+    add_experiment_arguments(
+        p, EXPERIMENTS, DESCRIPTION, "results/crazyflie",
+        "seconds-long version: short horizons, runs and steps (used by the tests)",
+    )  # fmt: skip
     p.add_argument(
         "--dt",
         type=float,
@@ -119,12 +94,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="control period of the env [s] (default: the env's QuadrotorEnv.DEFAULT_DT, the "
         "thesis' 15 ms); controllers, predictor and references follow it",
     )
-    p.add_argument(
-        "--no-codegen",
-        action="store_true",
-        help="evaluate the NMPC's CasADi functions in the CasADi VM instead of compiled C",
-    )
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
 def run_experiment(
@@ -140,15 +109,11 @@ def run_experiment(
     Raises:
         ValueError: for an unknown experiment name or a period that is not positive.
     """
-    names = list(EXPERIMENTS) if name == "all" else [name]
-    for n in names:
-        if n not in EXPERIMENTS:
-            raise ValueError(
-                f"crazyflie: unknown experiment {n!r}; choose from {[*EXPERIMENTS, 'all']}"
-            )
+    from nmpc_gym.experiments.common import output_dir, selected_experiments
+
+    names = selected_experiments("crazyflie", name, EXPERIMENTS)
     if dt is not None and not dt > 0:
         raise ValueError(f"crazyflie: dt must be a positive period [s], got {dt}")
-    from nmpc_gym.experiments.common import output_dir
     from nmpc_gym.experiments.crazyflie.harness import Options
 
     opts = Options(output_dir(out), quick, codegen, show_progress, dt)

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import textwrap
 import time
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -71,49 +70,20 @@ DESCRIPTION = (
 )
 
 
-def _epilog(width: int = 88) -> str:
-    pad = max(len(n) for n in EXPERIMENTS) + 4
-    items = [*((n, e.help) for n, e in EXPERIMENTS.items()), ("all", "every experiment above")]
-    lines = ["experiments:"]
-    for n, text in items:
-        first = f"  {n:<{pad - 2}}"
-        lines += textwrap.wrap(text, width, initial_indent=first, subsequent_indent=" " * pad)
-    return "\n".join(lines)
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``nmpc-gym obstacles``."""
-    p.description = textwrap.fill(DESCRIPTION, 88)
-    p.epilog = _epilog()
-    p.formatter_class = argparse.RawDescriptionHelpFormatter
-    p.add_argument(
-        "name",
-        choices=[*EXPERIMENTS, "all"],
-        metavar="NAME",
-        help=f"experiment to run: {', '.join(EXPERIMENTS)} or all (see below)",
-    )
-    p.add_argument(
-        "--out",
-        default="results/obstacles",
-        help="output folder of the PNG, JSON and CSV files (default: %(default)s)",
-    )
-    p.add_argument(
-        "--quick",
-        action="store_true",
-        help="short version (3 scenes, few obstacle counts) used by the tests",
-    )
+    from nmpc_gym.experiments.common import add_experiment_arguments
+
+    add_experiment_arguments(
+        p, EXPERIMENTS, DESCRIPTION, "results/obstacles",
+        "short version (3 scenes, few obstacle counts) used by the tests",
+    )  # fmt: skip
     p.add_argument(
         "--scenes",
         type=int,
         default=None,
         help="seeded scenes per scenario (default: 50, --quick: 3)",
     )
-    p.add_argument(
-        "--no-codegen",
-        action="store_true",
-        help="evaluate the NMPC's CasADi functions in the CasADi VM",
-    )
-    p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
 def run_experiment(
@@ -129,15 +99,11 @@ def run_experiment(
     Raises:
         ValueError: for an unknown experiment or a number of scenes < 1.
     """
-    names = list(EXPERIMENTS) if name == "all" else [name]
-    for n in names:
-        if n not in EXPERIMENTS:
-            raise ValueError(
-                f"obstacles: unknown experiment {n!r}; choose from {[*EXPERIMENTS, 'all']}"
-            )
+    from nmpc_gym.experiments.common import output_dir, selected_experiments
+
+    names = selected_experiments("obstacles", name, EXPERIMENTS)
     if scenes is not None and scenes < 1:
         raise ValueError(f"obstacles: scenes must be >= 1, got {scenes}")
-    from nmpc_gym.experiments.common import output_dir
     from nmpc_gym.experiments.obstacles.harness import Options
 
     opts = Options(output_dir(out), quick, codegen, show_progress, scenes)
