@@ -58,18 +58,18 @@ class CartPoleEnv(ModelEnv):
         self.observation_space = spaces.Box(-high, high, dtype=np.float32)
         self._limits = model.state_limits
 
-    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+    def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         x_down, _ = self.model.equilibrium("down")
         return x_down + self.np_random.uniform(-0.05, 0.05, size=4)
 
-    def _get_obs(self) -> np.ndarray:
+    def get_obs(self) -> np.ndarray:
         return self.observation_map(self._measured_state())
 
-    def _reward_and_done(self, x_prev, u, x) -> tuple[float, bool]:
+    def reward_and_done(self, x_prev, u, x) -> tuple[float, bool]:
         un = float(u[0]) / float(self.model.params.u_max)
         return math.cos(x[1]) - 0.1 * x[0] ** 2 - 0.01 * un * un, False
 
-    def _extra_info(self) -> dict[str, Any]:
+    def extra_info(self) -> dict[str, Any]:
         return {"limit_violation": self._limits.violation(self._x)}
 
 

@@ -68,9 +68,9 @@ MAX_RANDOMIZE = 10.0
 class ModelEnv(gym.Env, ABC):
     """Base class: a Gymnasium environment simulating a :class:`~nmpc_gym.models.Model`.
 
-    Subclasses define the observation (:meth:`_get_obs`), the reward and termination
-    (:meth:`_reward_and_done`), the initial-state distribution (:meth:`_sample_initial_state`)
-    and rendering (:meth:`_render_frame`, returning an ``HxWx3`` ``uint8`` image).
+    Subclasses define the observation (:meth:`get_obs`), the reward and termination
+    (:meth:`reward_and_done`), the initial-state distribution (:meth:`sample_initial_state`)
+    and rendering (:meth:`render_frame`, returning an ``HxWx3`` ``uint8`` image).
 
     Args:
         model: the nominal model (exposed as ``unwrapped.model``).
@@ -279,24 +279,24 @@ class ModelEnv(gym.Env, ABC):
         x_given = None
         if "state" in options:
             x_given = self.model.check_state(options.pop("state"), what="reset state")
-            self._check_initial_state(x_given)
-        checked = self._check_reset_options(options)
+            self.check_initial_state(x_given)
+        checked = self.check_reset_options(options)
         # ---- mutation from here on
         super().reset(seed=seed)
         self._randomize_plant()
-        x0 = x_given if x_given is not None else self._sample_initial_state({})
+        x0 = x_given if x_given is not None else self.sample_initial_state({})
         self._x = np.array(x0, dtype=np.float64)
         self._t = 0.0
         self._last_u = np.zeros(self.model.nu)
         self._nonfinite = self._out_of_range = False
-        self._on_reset(checked)
+        self.on_reset(checked)
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), self._info(False, self._last_u.copy())
+        return self.get_obs(), self._info(False, self._last_u.copy())
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         vals = self._check_action(action)
-        self._pre_step(self._t + self.dt)  # may reject (e.g. a reference gone NaN)
+        self.pre_step(self._t + self.dt)  # may reject (e.g. a reference gone NaN)
         # Actuator saturation on Python floats (nu <= 4: faster than numpy ufuncs).
         applied = [
             lo if v < lo else (hi if v > hi else v)
@@ -317,12 +317,12 @@ class ModelEnv(gym.Env, ABC):
         self._t += self.dt
         u = np.array(applied)
         self._last_u = u
-        reward, terminated = self._reward_and_done(x_prev, u, x)
+        reward, terminated = self.reward_and_done(x_prev, u, x)
         if self._nonfinite or self._out_of_range:
             terminated = True
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), float(reward), bool(terminated), False, self._info(saturated, u)
+        return self.get_obs(), float(reward), bool(terminated), False, self._info(saturated, u)
 
     def _invalid_step(self, x_prev: np.ndarray) -> None:
         """Record (flags, warning) that the last simulator call left the valid states."""
@@ -402,7 +402,7 @@ class ModelEnv(gym.Env, ABC):
             "nonfinite_state": self._nonfinite,
             "state_out_of_range": self._out_of_range,
         }
-        info.update(self._extra_info())
+        info.update(self.extra_info())
         return info
 
     # ---------------------------------------------------------------- rendering
@@ -414,7 +414,7 @@ class ModelEnv(gym.Env, ABC):
                 f'render_mode="rgb_array" or "human" to gym.make.'
             )
             return None
-        frame = self._render_frame()
+        frame = self.render_frame()
         if self.render_mode == "rgb_array":
             return frame
         if self._renderer is None:
@@ -431,12 +431,12 @@ class ModelEnv(gym.Env, ABC):
 
     # ---------------------------------------------------------------- hooks
     @abstractmethod
-    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+    def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         """The raw initial state when ``reset`` gets no ``options["state"]``."""
 
-    def _check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+    def check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
         """Validate the ``reset`` options other than ``"state"`` *before* anything changes
-        (raise ``ValueError`` / ``TypeError``); return what :meth:`_on_reset` applies.
+        (raise ``ValueError`` / ``TypeError``); return what :meth:`on_reset` applies.
         Default: no other option is known."""
         if options:
             raise ValueError(
@@ -445,30 +445,30 @@ class ModelEnv(gym.Env, ABC):
             )
         return {}
 
-    def _pre_step(self, t_next: float) -> None:
+    def pre_step(self, t_next: float) -> None:
         """Hook run by :meth:`step` after the action is validated and before anything
         changes: evaluate and validate what the step needs at ``t_next`` (raise to
         reject the step with the env unchanged)."""
 
-    def _check_initial_state(self, x: np.ndarray) -> None:
+    def check_initial_state(self, x: np.ndarray) -> None:
         """Model-specific checks of a given reset state (hook; raise ``ValueError``)."""
 
-    def _on_reset(self, options: dict[str, Any]) -> None:
+    def on_reset(self, options: dict[str, Any]) -> None:
         """Hook for scenario state (references, obstacles) after the state is set;
-        ``options``: what :meth:`_check_reset_options` returned."""
+        ``options``: what :meth:`check_reset_options` returned."""
 
     @abstractmethod
-    def _get_obs(self) -> np.ndarray:
+    def get_obs(self) -> np.ndarray:
         """The observation of the current (measured) state."""
 
     @abstractmethod
-    def _reward_and_done(
+    def reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
         """``(reward, terminated)`` of the transition ``x_prev --u--> x``."""
 
-    def _extra_info(self) -> dict[str, Any]:
+    def extra_info(self) -> dict[str, Any]:
         return {}
 
-    def _render_frame(self) -> np.ndarray:  # pragma: no cover
+    def render_frame(self) -> np.ndarray:  # pragma: no cover
         raise gym.error.Error(f"{type(self).__name__} does not implement rendering")

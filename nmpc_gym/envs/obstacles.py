@@ -126,11 +126,11 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         return self._obstacles_at(float(t))
 
     # ---------------------------------------------------------------- hooks
-    def _on_reset(self, options: dict[str, Any]) -> None:
+    def on_reset(self, options: dict[str, Any]) -> None:
         scene = options.pop("scene", None)
         self._obs_set = ObstacleSet(np.zeros((0, 3)))
         self._dist = self._step_min = np.zeros(0)
-        super()._on_reset(options)  # the reference first: the balls aim at it
+        super().on_reset(options)  # the reference first: the balls aim at it
         self._scene = self._generate_scene() if scene is None else self._check_scene(scene)
         self._obs_set = self._obstacles_at(0.0)
         self._dist = self._distances(self._x[0:3], self._obs_set)
@@ -139,7 +139,7 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         if self._crash == "":
             self._crash = self._collision_reason(self._dist)
 
-    def _reward_and_done(
+    def reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
         prev = self._obs_set
@@ -157,7 +157,7 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         if self.render_mode is not None:
             for j in np.nonzero(cur.active)[0]:
                 self._ball_trails[j].append(cur.centre[j].copy())
-        r, done = super()._reward_and_done(x_prev, u, x)
+        r, done = super().reward_and_done(x_prev, u, x)
         if self._crash == "collision":
             r -= self.collision_penalty - self.crash_penalty
         return r, done
@@ -174,8 +174,8 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         d = np.linalg.norm(obs.centre - p, axis=1)
         return np.where(obs.active, d, np.inf)
 
-    def _extra_info(self) -> dict[str, Any]:
-        info = super()._extra_info()
+    def extra_info(self) -> dict[str, Any]:
+        info = super().extra_info()
         dist = self._dist
         gap = dist - self._obs_set.radius - self.vehicle_radius
         o = self._obs_set
@@ -195,10 +195,10 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
         return info
 
     # ---------------------------------------------------------------- rendering
-    def _render_frame(self) -> np.ndarray:
+    def render_frame(self) -> np.ndarray:
         from nmpc_gym.envs.rendering import Canvas, Viewport
 
-        img = super()._render_frame()
+        img = super().render_frame()
         cv = Canvas(img.shape[1], img.shape[0])
         cv.image = img
         n = self.RENDER_PANEL

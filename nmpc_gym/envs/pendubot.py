@@ -155,15 +155,15 @@ class PendubotEnv(ModelEnv):
         """The joint-velocity limits [rad/s] (``model.params.dq_max``, a copy)."""
         return np.array(self.model.params.dq_max)
 
-    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+    def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         return self.model.down_down + noise
 
-    def _get_obs(self) -> np.ndarray:
+    def get_obs(self) -> np.ndarray:
         self.observation_map.into(self._measured_state(), self._obs_buf)
         return self._obs_buf.astype(np.float32)
 
-    def _reward_and_done(
+    def reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
         q1, q2, dq1, dq2 = x.tolist()
@@ -177,7 +177,7 @@ class PendubotEnv(ModelEnv):
             r -= self.limit_penalty * ((e1 if e1 > 0 else 0.0) + (e2 if e2 > 0 else 0.0))
         return r, False
 
-    def _extra_info(self) -> dict[str, Any]:
+    def extra_info(self) -> dict[str, Any]:
         _, _, dq1, dq2 = self._x.tolist()
         e1 = abs(dq1) - self._dq_max_1
         e2 = abs(dq2) - self._dq_max_2
@@ -197,7 +197,7 @@ class PendubotEnv(ModelEnv):
     #: Frame size [px] of ``render()``.
     RENDER_SIZE = 500
 
-    def _render_frame(self) -> np.ndarray:
+    def render_frame(self) -> np.ndarray:
         from nmpc_gym.envs.rendering import Canvas, Viewport
 
         n = self.RENDER_SIZE

@@ -201,7 +201,7 @@ class QuadrotorEnv(ModelEnv):
                 f"or a less stiff plant"
             )
 
-    def _sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+    def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
         rng = self.np_random
         e = self.init_noise
         pos = self.start + rng.uniform(-e, e, 3)
@@ -210,7 +210,7 @@ class QuadrotorEnv(ModelEnv):
         rates = rng.uniform(-e, e, 3)
         return self._compose_state(pos, angles, vel, rates)
 
-    def _check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
+    def check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
         checked: dict[str, Any] = {}
         if "reference" in options:  # validated (incl. its value at t = 0) before any change
             ref = position_reference(
@@ -234,7 +234,7 @@ class QuadrotorEnv(ModelEnv):
             )
         return checked
 
-    def _on_reset(self, options: dict[str, Any]) -> None:
+    def on_reset(self, options: dict[str, Any]) -> None:
         if "reference" in options:
             self._ref_of, ref0 = options["reference"]
             self._ref = ref0
@@ -268,11 +268,11 @@ class QuadrotorEnv(ModelEnv):
     def _extra_crash_reason(self, x: np.ndarray) -> str:
         return ""
 
-    def _pre_step(self, t_next: float) -> None:
+    def pre_step(self, t_next: float) -> None:
         # the reference at the end of the step, validated before the env changes
         self._ref_next = self._reference_at(t_next)
 
-    def _reward_and_done(
+    def reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
         self._ref = ref = self._ref_next
@@ -295,14 +295,14 @@ class QuadrotorEnv(ModelEnv):
                 r = -self.crash_penalty - self.OBS_MAX
         return r, bool(crash)
 
-    def _get_obs(self) -> np.ndarray:
+    def get_obs(self) -> np.ndarray:
         x = self._measured_state()
         obs = self._observe(x, x[0:3] - self._ref).astype(np.float32)
         if self._crash == "non-finite":
             np.nan_to_num(obs, copy=False, nan=0.0, posinf=self.OBS_MAX, neginf=-self.OBS_MAX)
         return obs.clip(self._obs_lo, self._obs_hi, out=obs)
 
-    def _extra_info(self) -> dict[str, Any]:
+    def extra_info(self) -> dict[str, Any]:
         ex, ey, ez = (self._x[0:3] - self._ref).tolist()
         return {
             "reference": np.array(self._ref, dtype=np.float64),
@@ -332,7 +332,7 @@ class QuadrotorEnv(ModelEnv):
     #: Drawn arm length [px] (the vehicle is drawn enlarged, not to arena scale).
     RENDER_ARM_PX = 18.0
 
-    def _render_frame(self) -> np.ndarray:
+    def render_frame(self) -> np.ndarray:
         from nmpc_gym.envs.rendering import Canvas, Viewport
 
         n = self.RENDER_PANEL
@@ -586,7 +586,7 @@ class MikroKopterEnv(QuadrotorEnv):
         self._rotor_scale = 1.0 / (self._omega_max - self._omega_hover)
         super().__init__(model, **kwargs)
 
-    def _check_initial_state(self, x: np.ndarray) -> None:
+    def check_initial_state(self, x: np.ndarray) -> None:
         om = float(np.max(np.abs(x[12:16])))
         h = self.dt / self.substeps
         h_max = self.model.max_stable_step(self._plant_params, omega=om)
@@ -618,8 +618,8 @@ class MikroKopterEnv(QuadrotorEnv):
     def _extra_crash_reason(self, x: np.ndarray) -> str:
         return "rotor-stall" if min(x[12:16].tolist()) < 0.0 else ""
 
-    def _extra_info(self) -> dict[str, Any]:
-        info = super()._extra_info()
+    def extra_info(self) -> dict[str, Any]:
+        info = super().extra_info()
         om = self._x[12:16]
         viol = np.maximum(np.maximum(om - self._omega_max, -om), 0.0)
         info["omega_max"] = self._omega_max
