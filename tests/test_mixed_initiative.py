@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import math
 
-import mpmath
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+mpmath = pytest.importorskip("mpmath")  # via torch -> sympy; the high-precision reference
 
 from nmpc_gym.control.blending import (
     LAMBDA_MAX,
@@ -75,7 +76,7 @@ def test_ph_index_thesis_values() -> None:
     assert ph.from_distance(5.0) == ph.from_distance(0.175)
     assert 0.14 < ph.lambda_min < 0.15
     lams = [ph.from_distance(d) for d in np.linspace(0.0, 0.2, 41)]
-    assert all(a >= b for a, b in zip(lams, lams[1:], strict=False))  # non-increasing
+    assert np.all(np.diff(lams) <= 0.0)  # non-increasing
 
 
 def test_largest_residual_uses_nb_plus_one_nodes() -> None:
