@@ -9,8 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-mpmath = pytest.importorskip("mpmath")  # via torch -> sympy; the high-precision reference
-
 from nmpc_gym.control.blending import (
     LAMBDA_MAX,
     PHIndex,
@@ -19,6 +17,8 @@ from nmpc_gym.control.blending import (
     richards_log_ratio,
     saturated_distance,
 )
+
+mpmath = pytest.importorskip("mpmath")  # via torch -> sympy: the high-precision reference
 
 
 # ----------------------------------------------------------------------------- blending
