@@ -363,7 +363,8 @@ def test_parametric_friction_is_exactly_zero_when_absent():
     """The numeric build leaves Coulomb friction out for fc = 0; the parametric one keeps
     ``fc tanh(dq / eps)`` with fc a symbol, which is exactly 0 there."""
     m = Pendubot()
-    assert "tanh" not in str(m.f_expl_expr) and "tanh" in str(m.f_p(m.x, m.u, ca.SX.sym("p", 14)))
+    p_sym = ca.SX.sym("p", m.n_params)
+    assert "tanh" not in str(m.f_expl_expr) and "tanh" in str(m.f_p(m.x, m.u, p_sym))
     rng = np.random.default_rng(8)
     for _ in range(20):
         x, u = _random_point(m, rng)

@@ -36,12 +36,28 @@ class PendubotParams:
         l2: length of link 2 [m] (enters only the rendering / tip position).
         a2: distance from joint 2 to the centre of mass of link 2 [m].
         J2: inertia moment of link 2 about its centre of mass [kg m^2].
-        Jm: rotor inertia reflected to the shoulder [kg m^2].
+        Jm: rotor inertia reflected to the shoulder [kg m^2] (Table 3.1, already joint
+            side; it enters ``m11`` only, eq. (3.3)).
+        Jr1: rotor inertia of a geared shoulder motor on the *motor* side [kg m^2]
+            (0 by default), reflected through the gear ratio ``n1``: adds
+            ``n1^2 Jr1`` to ``m11`` (see :meth:`Pendubot.rotor_terms`).
+        n1: gear ratio of the shoulder drive (motor turns per joint turn, 1 by default).
+        Jr2: rotor inertia [kg m^2] of a geared rotor at the elbow whose stator rides on
+            link 1 (an elbow motor left unpowered, a geared encoder or brake; 0 by
+            default): adds ``Jr2`` to ``m11``, ``n2 Jr2`` to ``m12`` and ``n2^2 Jr2``
+            to ``m22``.
+        n2: gear ratio of the elbow rotor (1 by default).
         g: gravitational acceleration [m/s^2].
         b1, b2: viscous joint friction [N m s/rad] (0: the thesis' frictionless model).
         fc1, fc2: Coulomb joint friction [N m] (0 by default), smoothed as
             ``fc * tanh(dq / fc_eps)`` so the dynamics stay differentiable.
-        fc_eps: velocity scale of the Coulomb smoothing [rad/s].
+        fa1, fa2: Coulomb joint friction [N m] of the arctangent shape (0 by default):
+            ``fa * (2 / pi) * atan(dq / fc_eps)`` (the ``atan(k dq)`` fits of measured
+            Pendubot friction, ``k = 1 / fc_eps``); tends to ``fa sign(dq)`` like the
+            ``tanh`` shape, but more slowly (``1 - 2 fc_eps / (pi |dq|)``).
+        fs1, fs2: Coulomb joint friction [N m] of the algebraic shape (0 by default):
+            ``fs * dq / sqrt(dq^2 + fc_eps^2)``.
+        fc_eps: velocity scale of the three Coulomb smoothings [rad/s].
         u_max: actuator torque limit [N m]; the input set is ``|u| <= u_max``
             (chapter 4: 0.4 N m).
         dq_max: operational joint-velocity limits ``|dq_i| <= dq_max_i`` [rad/s]
@@ -58,11 +74,19 @@ class PendubotParams:
     a2: float = 0.1065
     J2: float = 2.0e-4
     Jm: float = 4.74e-4
+    Jr1: float = 0.0
+    n1: float = 1.0
+    Jr2: float = 0.0
+    n2: float = 1.0
     g: float = 9.81
     b1: float = 0.0
     b2: float = 0.0
     fc1: float = 0.0
     fc2: float = 0.0
+    fa1: float = 0.0
+    fa2: float = 0.0
+    fs1: float = 0.0
+    fs2: float = 0.0
     fc_eps: float = 0.05
     u_max: float = 0.4
     dq_max: tuple[float, float] = (7.8, 5.0)
@@ -72,8 +96,8 @@ class PendubotParams:
         object.__setattr__(self, "dq_max", (float(dq[0]), float(dq[1])))
         check_param_fields(
             self,
-            positive=("m1", "l1", "m2", "l2", "g", "u_max", "fc_eps"),
-            nonneg=("a1", "J1", "a2", "J2", "Jm", "b1", "b2", "fc1", "fc2"),
+            positive=("m1", "l1", "m2", "l2", "g", "u_max", "fc_eps", "n1", "n2"),
+            nonneg=_NONNEG,
         )
 
 
@@ -82,8 +106,10 @@ class Pendubot(Model):
 
     ``M(q) ddq + C(q, dq) + G(q) = tau - friction``, with ``M`` (3.2)-(3.3), ``C``
     (3.4), ``G`` (3.5) and ``tau = (u, 0)`` (3.6); solved for ``ddq`` as in (3.7).
-    Optional viscous and Coulomb friction (zero by default) is subtracted from the
-    joint torques.
+    Optional viscous and Coulomb friction (:meth:`friction`: ``tanh``, ``atan`` and
+    algebraic shapes) is subtracted from the joint torques, and geared rotor inertias
+    (:meth:`rotor_terms`) are added to ``M``; all are zero by default, which gives the
+    thesis' frictionless model (3.8) exactly.
 
     Example:
         >>> m = Pendubot()
@@ -109,18 +135,65 @@ class Pendubot(Model):
     param_names = (
         "m1", "l1", "a1", "J1", "m2", "a2", "J2", "Jm", "g",
         "b1", "b2", "fc1", "fc2", "fc_eps",
+        "Jr1", "n1", "Jr2", "n2", "fa1", "fa2", "fs1", "fs2",
     )  # fmt: skip
 
     @staticmethod
+    def rotor_terms(p: Any) -> tuple[Any, Any, Any]:
+        """What geared rotors add to ``(m11, m12, m22)`` of eq. (3.3) (constants).
+
+        Derivation (Euler-Lagrange, as for (3.1)-(3.3)). A rotor of inertia ``J`` about
+        its own axis, parallel to the joint axes, adds ``J w^2 / 2`` to the kinetic energy,
+        ``w`` its *absolute* angular velocity (its mass and its inertia as a body carried
+        along are part of the link that holds it, ``m_i``, ``a_i``, ``J_i``):
+
+        * shoulder motor, stator on the base, gear ratio ``n1``: the rotor turns at
+          ``w = n1 dq1``, so ``T += Jr1 n1^2 dq1^2 / 2``: ``m11 += n1^2 Jr1``. (The
+          thesis' ``Jm`` is this term already reflected, ``n1^2 Jr1`` of its motor.)
+        * elbow rotor, stator on link 1, gear ratio ``n2``: it turns at ``n2 dq2``
+          relative to link 1, which itself turns at ``dq1``, so ``w = dq1 + n2 dq2`` and
+          ``T += Jr2 (dq1^2 + 2 n2 dq1 dq2 + n2^2 dq2^2) / 2``: ``m11 += Jr2``,
+          ``m12 += n2 Jr2``, ``m22 += n2^2 Jr2``.
+
+        The added matrix ``Jr2 (1, n2)' (1, n2) + diag(n1^2 Jr1, 0)`` is constant and
+        positive semi-definite: ``M`` stays symmetric positive definite, ``C`` (3.4)
+        (from ``dM/dq2``) and ``G`` (3.5) are unchanged, and the energy of
+        :attr:`Pendubot.energy` is still conserved without torque and friction. The
+        input ``u`` stays the *joint-side* shoulder torque (the motor's times ``n1``).
+        """
+        return p.n1**2 * p.Jr1 + p.Jr2, p.n2 * p.Jr2, p.n2**2 * p.Jr2
+
+    @staticmethod
     def _mass_matrix(q2: ca.SX, p: Any) -> tuple[ca.SX, ca.SX, ca.SX]:
-        """Entries ``(m11, m12, m22)`` of the mass matrix, eq. (3.3)."""
+        """Entries ``(m11, m12, m22)`` of the mass matrix, eq. (3.3), plus the geared
+        rotors of :meth:`rotor_terms` (left out of a numeric build without them)."""
         c2 = ca.cos(q2)
         m11 = (
             p.m1 * p.a1**2 + p.m2 * (p.l1**2 + p.a2**2 + 2 * p.l1 * p.a2 * c2) + p.J1 + p.J2 + p.Jm
         )
         m12 = p.m2 * (p.a2**2 + p.l1 * p.a2 * c2) + p.J2
         m22 = p.m2 * p.a2**2 + p.J2
+        if _has(p.Jr1) or _has(p.Jr2):
+            r11, r12, r22 = Pendubot.rotor_terms(p)
+            m11, m12, m22 = m11 + r11, m12 + r12, m22 + r22
         return m11, m12, m22
+
+    @staticmethod
+    def friction(dq: Any, b: Any, fc: Any, fa: Any, fs: Any, eps: Any) -> Any:
+        """Friction torque of one joint at velocity ``dq`` [N m] (numbers or SX).
+
+        ``b dq + fc tanh(dq / eps) + fa (2 / pi) atan(dq / eps) + fs dq / sqrt(dq^2 + eps^2)``:
+        viscous plus three smooth Coulomb shapes, each tending to its coefficient times
+        ``sign(dq)``; a shape whose coefficient is the number 0 is left out.
+        """
+        out = b * dq
+        if _has(fc):
+            out = out + fc * ca.tanh(dq / eps)
+        if _has(fa):
+            out = out + fa * (2.0 / math.pi) * ca.atan(dq / eps)
+        if _has(fs):
+            out = out + fs * dq / ca.sqrt(dq**2 + eps**2)
+        return out
 
     def _build(self, x: ca.SX, u: ca.SX, p: Any) -> ca.SX:
         q1, q2, dq1, dq2 = x[0], x[1], x[2], x[3]
@@ -133,10 +206,10 @@ class Pendubot(Model):
         # (3.5): cos(q + pi/2) = -sin(q)
         G1 = -(p.m1 * p.a1 + p.m2 * p.l1) * p.g * ca.sin(q1) - p.m2 * p.a2 * p.g * ca.sin(q1 + q2)
         G2 = -p.m2 * p.a2 * p.g * ca.sin(q1 + q2)
-        # (3.6) with optional friction; the Coulomb term is left out of a numeric build
-        # with fc = 0, and is exactly 0 there in the parametric one (fc a symbol)
-        fr1 = p.b1 * dq1 + (p.fc1 * ca.tanh(dq1 / p.fc_eps) if _has(p.fc1) else 0)
-        fr2 = p.b2 * dq2 + (p.fc2 * ca.tanh(dq2 / p.fc_eps) if _has(p.fc2) else 0)
+        # (3.6) with optional friction; the Coulomb terms are left out of a numeric build
+        # with their coefficient 0, and are exactly 0 there in the parametric one
+        fr1 = self.friction(dq1, p.b1, p.fc1, p.fa1, p.fs1, p.fc_eps)
+        fr2 = self.friction(dq2, p.b2, p.fc2, p.fa2, p.fs2, p.fc_eps)
         r1 = u[0] - fr1 - C1 - G1
         r2 = -fr2 - C2 - G2
         # (3.7): closed-form inverse of the 2x2 mass matrix
@@ -214,6 +287,13 @@ class Pendubot(Model):
         elbow = np.array([-p.l1 * np.sin(q1), p.l1 * np.cos(q1)])
         tip = elbow + np.array([-p.l2 * np.sin(q1 + q2), p.l2 * np.cos(q1 + q2)])
         return np.stack([elbow, tip])
+
+
+#: Fields of :class:`PendubotParams` that must be >= 0.
+_NONNEG = (
+    "a1", "J1", "a2", "J2", "Jm", "Jr1", "Jr2", "b1", "b2",
+    "fc1", "fc2", "fa1", "fa2", "fs1", "fs2",
+)  # fmt: skip
 
 
 def _has(fc: Any) -> bool:
