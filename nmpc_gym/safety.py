@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_finite_float, as_vector
 from nmpc_gym.models.base import Model
 from nmpc_gym.nmpc.ocp import OCP
@@ -98,7 +99,7 @@ def filter_ocp(
     )
 
 
-class SafetyFilter:
+class SafetyFilter(Rebuildable):
     """RTI NMPC over proposals or a reference policy; ``filt(x, proposal) -> (u, report)``.
 
     Two modes:

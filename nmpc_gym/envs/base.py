@@ -49,6 +49,7 @@ import gymnasium as gym
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_finite_float, as_int, as_mapping, as_vector
 from nmpc_gym.models.base import MAX_DT, MAX_SUBSTEPS, Model
 from nmpc_gym.protocols import ObservationMap
@@ -65,12 +66,45 @@ MAX_OBS_NOISE = 1e6
 MAX_RANDOMIZE = 10.0
 
 
-class ModelEnv(gym.Env, ABC):
+class ModelEnv(Rebuildable, gym.Env, ABC):
     """Base class: a Gymnasium environment simulating a :class:`~nmpc_gym.models.Model`.
 
-    Subclasses define the observation (:meth:`get_obs`), the reward and termination
-    (:meth:`reward_and_done`), the initial-state distribution (:meth:`sample_initial_state`)
-    and rendering (:meth:`render_frame`, returning an ``HxWx3`` ``uint8`` image).
+    The base class owns the simulation (integration with the model's ERK4 map, actuator
+    saturation, argument validation, seeding, plant randomisation, measurement noise,
+    the ``info`` keys every env shares, the pygame window). A robot or a scenario is a
+    subclass that sets ``action_space`` and ``observation_space`` in its ``__init__``
+    (after calling ``super().__init__``) and fills in the hooks below. Three are
+    required (abstract): :meth:`sample_initial_state`, :meth:`get_obs` and
+    :meth:`reward_and_done`; :meth:`render_frame` is needed for ``render_mode``; the
+    others have defaults that do nothing. ``examples/cartpole/run.py`` is a complete
+    subclass.
+
+    When each hook runs::
+
+        reset(seed=..., options=...)
+          validate seed and options           (nothing has changed yet)
+            check_initial_state(x)            only if options["state"] is given
+            check_reset_options(options)      every option other than "state"
+          seed np_random, randomise the plant (from here on the env changes)
+          sample_initial_state({})            only if options["state"] is not given
+          set state, time = 0
+          on_reset(checked)                   what check_reset_options returned
+          get_obs(), extra_info()             the returned observation and info
+
+        step(action)
+          validate (and, with normalize_actions, map) the action
+          pre_step(t + dt)                    may raise: the env is unchanged
+          saturate, integrate one period
+          reward_and_done(x_prev, u, x)
+          get_obs(), extra_info()
+
+        render()  ->  render_frame()          "rgb_array" returns it, "human" shows it
+
+    Every hook that validates must raise *before* the env changes (``TypeError`` for a
+    wrong type, ``ValueError`` naming the argument and its accepted range); the order
+    above guarantees that a rejected ``reset`` or ``step`` leaves the env as it was.
+    Randomness in hooks comes from ``self.np_random`` only, so ``reset(seed=s)`` fixes
+    the episode.
 
     Args:
         model: the nominal model (exposed as ``unwrapped.model``).
@@ -87,6 +121,17 @@ class ModelEnv(gym.Env, ABC):
             *raw-state* measurement the observation is computed from (scalar or
             per-state, in state units); 0 disables it.
         render_mode: ``None``, ``"human"`` or ``"rgb_array"``.
+        normalize_actions: ``False`` (default): actions in physical units (N m, krpm,
+            ...), ``action_space`` is the model's input box. ``True``: ``action_space``
+            is ``Box(-1, 1)`` and an action ``a`` is mapped affinely onto the physical
+            box, ``u = (lo + hi) / 2 + a (hi - lo) / 2`` (``a = -1`` is exactly ``lo``,
+            ``a = 1`` exactly ``hi``; beyond +-1 the actuator saturates as usual), which
+            is what SB3's Gaussian policies expect (0 is the middle of the box, not
+            0 krpm). The physical box stays available as :attr:`physical_action_space`,
+            and ``info`` gains ``"action_low"`` / ``"action_high"`` (physical bounds)
+            next to the physical ``"applied_action"``. Reward, dynamics and ``info``
+            are otherwise identical. :class:`~nmpc_gym.wrappers.NMPCSafetyFilter` over
+            such an env takes normalised proposals too.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
@@ -104,8 +149,13 @@ class ModelEnv(gym.Env, ABC):
         randomize: Mapping[str, float] | None = None,
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
+        normalize_actions: bool = False,
     ) -> None:
         where = type(self).__name__
+        if not isinstance(normalize_actions, bool | np.bool_):
+            raise TypeError(
+                f"{where}: normalize_actions must be True or False, got {normalize_actions!r}"
+            )
         dt = as_finite_float("dt", dt, MIN_DT, MAX_DT, where=where)
         substeps = as_int("substeps", substeps, 1, MAX_SUBSTEPS, where=where)
         modes = self.metadata["render_modes"]
@@ -160,12 +210,31 @@ class ModelEnv(gym.Env, ABC):
         self._u_lo_list = self._u_lo.tolist()
         self._u_hi_list = self._u_hi.tolist()
         self._u_shape = (model.nu,)
+        #: actions in [-1, 1] mapped onto [_u_lo, _u_hi] (see ``normalize_actions``)
+        self.normalize_actions = bool(normalize_actions)
+        self._u_mid_list = ((self._u_lo + self._u_hi) / 2.0).tolist()
+        self._u_half_list = ((self._u_hi - self._u_lo) / 2.0).tolist()
+        self._physical_action_space: gym.spaces.Box | None = None
+        self._normalized_action_space = gym.spaces.Box(
+            -1.0, 1.0, shape=(model.nu,), dtype=np.float32
+        )
         self._x = np.zeros(model.nx)
         self._t = 0.0
         self._renderer: Any = None
         self._last_u = np.zeros(model.nu)
         self._nonfinite = False
         self._out_of_range = False
+
+    #: not restored by pickling / deepcopy (a copy opens its own window on render)
+    _rebuild_transient = ("_renderer",)
+
+    def _after_restore(self) -> None:
+        """After unpickling / ``deepcopy`` (:mod:`nmpc_gym._rebuild`): simulate the plant
+        the original simulated (a randomised one included)."""
+        params = self._plant_params
+        if params == self.model.params:
+            params = self.model.params
+        self._build_plant(params)
 
     # ---------------------------------------------------------------- plant handling
     def _build_plant(self, params: Any) -> None:
@@ -257,6 +326,40 @@ class ModelEnv(gym.Env, ABC):
             changes[name] = getattr(base, name) * factor
         self._build_plant(dataclasses.replace(base, **changes))
 
+    # ---------------------------------------------------------------- actions
+    @property
+    def action_space(self) -> gym.spaces.Space:  # type: ignore[override]
+        """The action space the agent sees: ``Box(-1, 1)`` with ``normalize_actions``,
+        else :attr:`physical_action_space` (what the subclass assigned)."""
+        if self.normalize_actions:
+            return self._normalized_action_space
+        return self._physical_action_space
+
+    @action_space.setter
+    def action_space(self, space: gym.spaces.Space) -> None:
+        # subclasses assign the physical box; the normalised one derives from it
+        self._physical_action_space = space
+
+    @property
+    def physical_action_space(self) -> gym.spaces.Space:
+        """The action space in physical units (the model's input box, float32)."""
+        return self._physical_action_space
+
+    def to_physical(self, action: Any) -> np.ndarray:
+        """A normalised action in ``[-1, 1]`` mapped onto the physical box (no saturation;
+        +-1 map exactly onto the bounds). Defined whatever ``normalize_actions`` is."""
+        a = np.asarray(action, dtype=np.float64).reshape(self.model.nu)
+        u = np.asarray(self._u_mid_list) + a * np.asarray(self._u_half_list)
+        return np.where(a == 1.0, self._u_hi, np.where(a == -1.0, self._u_lo, u))
+
+    def to_normalized(self, u: Any) -> np.ndarray:
+        """The inverse of :meth:`to_physical`: a physical input mapped into ``[-1, 1]``
+        (the bounds exactly onto +-1)."""
+        u = np.asarray(u, dtype=np.float64).reshape(self.model.nu)
+        half = np.asarray(self._u_half_list)
+        a = (u - np.asarray(self._u_mid_list)) / np.where(half > 0, half, 1.0)
+        return np.where(u == self._u_hi, 1.0, np.where(u == self._u_lo, -1.0, a))
+
     # ---------------------------------------------------------------- API
     @property
     def state(self) -> np.ndarray:
@@ -296,6 +399,13 @@ class ModelEnv(gym.Env, ABC):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         vals = self._check_action(action)
+        if self.normalize_actions:  # [-1, 1] -> physical, +-1 exactly onto the bounds
+            vals = [
+                hi if a == 1.0 else (lo if a == -1.0 else m + a * h)
+                for a, m, h, lo, hi in zip(  # noqa: B905
+                    vals, self._u_mid_list, self._u_half_list, self._u_lo_list, self._u_hi_list
+                )
+            ]
         self.pre_step(self._t + self.dt)  # may reject (e.g. a reference gone NaN)
         # Actuator saturation on Python floats (nu <= 4: faster than numpy ufuncs).
         applied = [
@@ -402,6 +512,9 @@ class ModelEnv(gym.Env, ABC):
             "nonfinite_state": self._nonfinite,
             "state_out_of_range": self._out_of_range,
         }
+        if self.normalize_actions:
+            info["action_low"] = self._u_lo.copy()
+            info["action_high"] = self._u_hi.copy()
         info.update(self.extra_info())
         return info
 
@@ -432,12 +545,40 @@ class ModelEnv(gym.Env, ABC):
     # ---------------------------------------------------------------- hooks
     @abstractmethod
     def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
-        """The raw initial state when ``reset`` gets no ``options["state"]``."""
+        """Draw the raw initial state of an episode (required hook).
+
+        Called by :meth:`reset` after ``super().reset(seed=...)`` and the plant
+        randomisation, only when ``options`` has no ``"state"`` entry.
+
+        Args:
+            options: always an empty dict (scenario options reach :meth:`on_reset`
+                through :meth:`check_reset_options`); kept for subclasses that call
+                it themselves.
+
+        Returns:
+            The raw state, shape ``(model.nx,)``, float, inside ``model.state_range``
+            (it is not validated again). Draw randomness from ``self.np_random`` only,
+            so that ``reset(seed=s)`` repeats the episode.
+        """
 
     def check_reset_options(self, options: dict[str, Any]) -> dict[str, Any]:
-        """Validate the ``reset`` options other than ``"state"`` *before* anything changes
-        (raise ``ValueError`` / ``TypeError``); return what :meth:`on_reset` applies.
-        Default: no other option is known."""
+        """Validate the ``reset`` options other than ``"state"`` (hook).
+
+        Called by :meth:`reset` *before* anything changes (before seeding), with a copy of
+        ``options`` without ``"state"``. Override it to accept scenario options (a
+        reference, an obstacle layout); call ``super().check_reset_options(rest)`` with
+        the options you did not consume so unknown names are still rejected.
+
+        Returns:
+            The validated, converted options, handed unchanged to :meth:`on_reset`.
+
+        Raises:
+            ValueError: an unknown option or a value outside its range (name both).
+            TypeError: a value of the wrong type.
+
+        The default knows no option other than ``"state"``: any option raises
+        ``ValueError`` listing the known ones.
+        """
         if options:
             raise ValueError(
                 f"{type(self).__name__}.reset: unknown option(s) {sorted(options)}; "
@@ -446,29 +587,101 @@ class ModelEnv(gym.Env, ABC):
         return {}
 
     def pre_step(self, t_next: float) -> None:
-        """Hook run by :meth:`step` after the action is validated and before anything
-        changes: evaluate and validate what the step needs at ``t_next`` (raise to
-        reject the step with the env unchanged)."""
+        """Prepare and validate what the coming step needs (hook; default: nothing).
+
+        Called by :meth:`step` after the action has been validated and before the env
+        changes (no saturation, integration or time update yet).
+
+        Args:
+            t_next: the simulated time at the end of the step, ``time + dt`` [s]; e.g. the
+                time at which a scenario evaluates its reference.
+
+        Raises:
+            ValueError: to reject the step (e.g. a callable reference that returned
+                NaN); the env is left exactly as before the call.
+        """
 
     def check_initial_state(self, x: np.ndarray) -> None:
-        """Model-specific checks of a given reset state (hook; raise ``ValueError``)."""
+        """Model-specific checks of a reset state given as ``options["state"]`` (hook).
+
+        Called by :meth:`reset` before anything changes, after the generic check (shape,
+        finite, inside ``model.state_range``). Default: nothing more.
+
+        Args:
+            x: the given raw state, shape ``(model.nx,)`` (a float64 copy).
+
+        Raises:
+            ValueError: the state is not a valid start for this env (e.g. a quadrotor
+                outside its arena); the message names the offending entries.
+        """
 
     def on_reset(self, options: dict[str, Any]) -> None:
-        """Hook for scenario state (references, obstacles) after the state is set;
-        ``options``: what :meth:`check_reset_options` returned."""
+        """Set up the scenario of a new episode (hook; default: nothing).
+
+        Called by :meth:`reset` after the state and the time (0) are set and before the
+        first observation is taken: place references, obstacles, counters here. It must
+        not raise for options that :meth:`check_reset_options` accepted (the env has
+        already changed).
+
+        Args:
+            options: what :meth:`check_reset_options` returned.
+        """
 
     @abstractmethod
     def get_obs(self) -> np.ndarray:
-        """The observation of the current (measured) state."""
+        """The observation of the current state (required hook).
+
+        Called at the end of :meth:`reset` and of every :meth:`step`. Compute it from
+        ``self._measured_state()`` (the raw state plus the configured measurement noise)
+        or, for a noise-free observation, from ``self._x``.
+
+        Returns:
+            An array inside ``observation_space`` (its dtype and shape; finite): clip
+            unbounded entries to the space.
+        """
 
     @abstractmethod
     def reward_and_done(
         self, x_prev: np.ndarray, u: np.ndarray, x: np.ndarray
     ) -> tuple[float, bool]:
-        """``(reward, terminated)`` of the transition ``x_prev --u--> x``."""
+        """The reward and termination of one transition (required hook).
+
+        Called by :meth:`step` after the integration, once per step.
+
+        Args:
+            x_prev: raw state before the step.
+            u: the applied (saturated, physical) input.
+            x: raw state after the step (if the integration left the valid states this
+                is ``x_prev`` again and the base class terminates the episode itself).
+
+        Returns:
+            ``(reward, terminated)``: a finite float and a bool. Truncation (time limits)
+            is not the env's business: ``gym.make`` adds ``TimeLimit`` from the
+            registration's ``max_episode_steps``.
+        """
 
     def extra_info(self) -> dict[str, Any]:
+        """Env-specific ``info`` entries (hook; default: none).
+
+        Called at the end of :meth:`reset` and of every :meth:`step`; the returned keys
+        are added to the shared ones (``state``, ``time``, ``applied_action``,
+        ``action_saturated``, ``nonfinite_state``, ``state_out_of_range``) and may
+        override them. Return fresh objects (copies), not views of internal buffers.
+        """
         return {}
 
     def render_frame(self) -> np.ndarray:  # pragma: no cover
+        """Draw the current state (hook for rendering; the default raises).
+
+        Called by :meth:`render` (``render_mode="rgb_array"`` returns the frame,
+        ``"human"`` shows it in a window, also after every ``reset`` and ``step``).
+        :class:`~nmpc_gym.envs.rendering.Canvas` and
+        :class:`~nmpc_gym.envs.rendering.Viewport` draw with numpy only.
+
+        Returns:
+            An ``(H, W, 3)`` ``uint8`` image; every frame of an env has the same size.
+
+        Raises:
+            gymnasium.error.Error: the env does not implement rendering (default).
+        """
         raise gym.error.Error(f"{type(self).__name__} does not implement rendering")

@@ -41,6 +41,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_finite_float, as_int, as_vector
 
 __all__ = [
@@ -233,7 +234,7 @@ def _legacy_build(cls: type) -> bool:
     return len(inspect.signature(cls._build).parameters) == 3  # self, x, u
 
 
-class Model(ABC):
+class Model(Rebuildable, ABC):
     """Base class of a robot model with symbolic CasADi dynamics.
 
     Subclasses set the class attributes and implement :meth:`_build`, returning the

@@ -25,6 +25,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from nmpc_gym._rebuild import Rebuildable, _rebuild
 from nmpc_gym._validate import as_int
 from nmpc_gym.models.base import MAX_DT, MAX_SUBSTEPS, Model, erk4
 
@@ -45,7 +46,7 @@ _SIZES = {"N": 10_000, "steps": MAX_SUBSTEPS, "n_p": 100_000}
 _MAX_ENTRY = 1e12
 
 
-class OCP:
+class OCP(Rebuildable):
     """A multiple-shooting OCP for a :class:`~nmpc_gym.models.Model` or a CasADi ``f``.
 
     Args:
@@ -273,6 +274,23 @@ class OCP:
         self.pp = ca.SX.sym("p", self.n_p)
         args = [self.x, self.u] + ([self.pp[:n_f]] if f_in == 3 else [])
         self.f_expl_expr = self._f(*args)
+
+    def __reduce__(self) -> tuple:
+        """Pickle as the constructor's options, with user callables (``cost_y_expr``,
+        ``con_h_expr``, ... often lambdas) replaced by the CasADi functions of the
+        expressions they produced (CasADi functions pickle; see :mod:`nmpc_gym._rebuild`)."""
+        args, options = self.__dict__["_rebuild_args"]
+        options = dict(options)
+        stage, term = [self.x, self.u, self.pp], [self.x, self.pp]
+        for key, expr, syms in (
+            ("cost_y_expr", self.y_expr, stage),
+            ("cost_y_expr_e", self.y_expr_e, term),
+            ("con_h_expr", self.h_expr, stage),
+            ("con_h_expr_e", self.h_expr_e, term),
+        ):
+            if options.get(key) is not None:
+                options[key] = ca.Function(key, syms, [expr])
+        return (_rebuild, (type(self), args, options), self._runtime_state())
 
     def _expr(
         self, name: str, fn: Callable | None, default: ca.SX, terminal: bool = False

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_bool, as_finite_float, as_int, as_mapping, as_vector
 from nmpc_gym.nmpc.codegen import compile_function
 from nmpc_gym.nmpc.condensing import (
@@ -150,7 +151,7 @@ def choose_qp_solver(ocp: OCP) -> str:
     return "osqp_condensed" if ocp.N * ocp.nu <= 60 else "osqp_sparse"
 
 
-class RTISolver:
+class RTISolver(Rebuildable):
     """Gauss-Newton RTI / SQP solver of an :class:`~nmpc_gym.nmpc.OCP`.
 
     Args:

@@ -14,6 +14,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym.models.base import Model
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
@@ -22,7 +23,7 @@ from nmpc_gym.safety import SafetyFilter, filter_ocp
 __all__ = ["NMPCSafetyFilter", "make_filtered_env"]
 
 
-class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
+class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Run RTI NMPC every step to keep a policy's actions within the env's limits.
 
     Two ways to use it:
@@ -73,6 +74,11 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             predicted over the horizon; ``None``: the OCP's own ``p``.
         tol: tolerance below which ``|applied - proposed|`` counts as unchanged.
         **ocp_options: options of the preset's OCP (``N``, ``rho``, ``slack``, ``W``, ...).
+
+    Over an env made with ``normalize_actions=True`` the wrapper speaks the env's units:
+    proposals are in ``[-1, 1]`` (mapped onto the physical box before filtering) and the
+    filtered input is sent to ``env.step`` normalised again; the OCP, its bounds and
+    ``info["safety_filter"]`` stay in physical units.
 
     ``info["safety_filter"]`` after each step is the core's
     :class:`~nmpc_gym.safety.FilterReport`: ``proposed``, ``applied``, ``modified``,
@@ -133,6 +139,10 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 f"NMPCSafetyFilter needs a Box action space of shape ({model.nu},), "
                 f"got {env.action_space}"
             )
+        # an env made with normalize_actions=True: proposals and env.step in [-1, 1], the
+        # filter itself (OCP, reports) in physical units
+        normalized = bool(getattr(base, "normalize_actions", False))
+        self._normalized = normalized
         if ocp is not None and (ocp_options or dt is not None or steps is not None):
             raise ValueError("NMPCSafetyFilter: give either ocp=... or OCP options, not both")
         from nmpc_gym.presets import preset_for
@@ -149,7 +159,7 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
             settings.pop("dt", None)
             # the input bounds the plant accepts: the model's, within the env's declared
             # (float32) action space, so an applied bound is never "saturated" by the env
-            space = env.action_space
+            space = env.action_space if not normalized else base.physical_action_space
             bounds = {
                 "lbu": np.maximum(model.u_min, space.low.astype(np.float64)),
                 "ubu": np.minimum(model.u_max, space.high.astype(np.float64)),
@@ -216,7 +226,14 @@ class NMPCSafetyFilter(gym.Wrapper, gym.utils.RecordConstructorArgs):
         params = None
         if self.stage_params is not None:
             params = self.stage_params(self.env, self.core.node_times)
+        if self._normalized and action is not None:
+            try:
+                action = self.env.unwrapped.to_physical(action)
+            except (TypeError, ValueError):
+                pass  # the core rejects it with its own, named error
         applied, report = self.core(x, action, params=params)
+        if self._normalized:
+            applied = self.env.unwrapped.to_normalized(applied)
         obs, reward, terminated, truncated, info = self.env.step(applied)
         info = dict(info)
         info["safety_filter"] = report
