@@ -78,6 +78,9 @@ class PendubotEnv(ModelEnv):
       fields (JSON-friendly);
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
       measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`);
+    * ``normalize_actions``: ``True`` for actions in ``[-1, 1]`` mapped affinely onto the
+      physical box (``info`` then also has ``action_low`` / ``action_high``; see
+      :class:`~nmpc_gym.envs.base.ModelEnv`); default ``False``: physical units;
     * ``render_mode``: ``"rgb_array"`` (500x500x3 ``uint8`` frames: both links, the
       dashed goal direction, a torque bar that turns red at saturation and a red
       border while a velocity limit is exceeded; numpy only) or ``"human"`` (the
@@ -116,6 +119,7 @@ class PendubotEnv(ModelEnv):
         randomize: dict[str, float] | None = None,
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
+        normalize_actions: bool = False,
     ) -> None:
         weights = {
             name: as_finite_float(name, w, 0.0, self.MAX_WEIGHT, where="PendubotEnv")
@@ -134,7 +138,10 @@ class PendubotEnv(ModelEnv):
             plant_params = Pendubot.make_params(
                 plant_params, u_max=params.u_max, dq_max=params.dq_max
             )
-        super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
+        super().__init__(
+            model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode,
+            normalize_actions=normalize_actions,
+        )  # fmt: skip
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         self.velocity_penalty = weights["velocity_penalty"]
         self.torque_penalty = weights["torque_penalty"]

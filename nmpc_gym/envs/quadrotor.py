@@ -96,11 +96,15 @@ class QuadrotorEnv(ModelEnv):
         randomize: dict[str, float] | None = None,
         obs_noise_std: float | np.ndarray = 0.0,
         render_mode: str | None = None,
+        normalize_actions: bool = False,
     ) -> None:
         name = type(self).__name__
         substeps = self.DEFAULT_SUBSTEPS if substeps is None else substeps
         dt = self.DEFAULT_DT if dt is None else dt
-        super().__init__(model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode)
+        super().__init__(
+            model, dt, substeps, plant_params, randomize, obs_noise_std, render_mode,
+            normalize_actions=normalize_actions,
+        )  # fmt: skip
         self.metadata = {**self.metadata, "render_fps": round(1.0 / self.dt)}
         arena_msg = (
             f"{name}: arena must be ((xmin, xmax), (ymin, ymax), (zmin, zmax)) [m], finite, "
@@ -470,6 +474,9 @@ class CrazyflieEnv(QuadrotorEnv):
     * ``params``: :class:`~nmpc_gym.models.CrazyflieParams` of the nominal model;
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
       measurement noise (see :class:`~nmpc_gym.envs.base.ModelEnv`);
+    * ``normalize_actions``: ``True`` for actions in ``[-1, 1]`` mapped affinely onto the
+      physical box (``info`` then also has ``action_low`` / ``action_high``; see
+      :class:`~nmpc_gym.envs.base.ModelEnv`); default ``False``: physical units;
     * ``render_mode``: ``"rgb_array"`` (800x400x3 ``uint8``: top view x-y and side view
       x-z, arena, trail, reference marker, vehicle drawn enlarged with rotor 1 red;
       numpy only) or ``"human"`` (pygame window, ``pip install "nmpc_gym[viz]"``).

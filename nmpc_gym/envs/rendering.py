@@ -4,7 +4,11 @@
 lines, circles, rectangles and crosses straight into an ``HxWx3`` ``uint8`` array
 (no anti-aliasing; fast enough for videos: about a millisecond per frame).
 ``render_mode="human"`` shows those frames in a pygame window (:class:`Window`);
-pygame is the optional extra ``viz`` and imported only when a window opens.
+pygame is the optional extra ``viz`` and imported only when a window opens, quietly:
+no support prompt, and only its display module is initialised (``pygame.init()`` would
+also open the audio mixer, which prints ALSA / ``XDG_RUNTIME_DIR`` errors on a headless
+machine, e.g. in ``gymnasium.utils.env_checker.check_env``, which makes every render
+mode once).
 """
 
 from __future__ import annotations
@@ -179,6 +183,9 @@ class Viewport:
 class Window:
     """A pygame window that shows ``HxWx3`` frames (``render_mode="human"``).
 
+    On a machine without a display (neither ``DISPLAY`` nor ``WAYLAND_DISPLAY`` set) the
+    window is SDL's off-screen one: nothing is shown and nothing is printed.
+
     Raises:
         gymnasium.error.DependencyNotInstalled: pygame is missing.
         RuntimeError: no display is available.
@@ -196,8 +203,14 @@ class Window:
                 'pip install "nmpc_gym[viz]" (render_mode="rgb_array" works without it)'
             ) from exc
         self._pg = pygame
-        pygame.init()
-        try:
+        # Without an X11 or Wayland display SDL probes its drivers and prints an
+        # XDG_RUNTIME_DIR error before falling back to its off-screen driver: choose that
+        # driver directly (for this initialisation only; an explicit SDL_VIDEODRIVER wins).
+        headless = not any(os.environ.get(k) for k in ("DISPLAY", "WAYLAND_DISPLAY"))
+        driver_set = "SDL_VIDEODRIVER" in os.environ
+        if headless and not driver_set:
+            os.environ["SDL_VIDEODRIVER"] = "offscreen"
+        try:  # the display only: pygame.init() would open the audio mixer as well
             pygame.display.init()
             self.screen = pygame.display.set_mode((int(width), int(height)))
         except pygame.error as exc:
@@ -205,6 +218,9 @@ class Window:
                 f'render_mode="human" needs a display ({exc}); use render_mode="rgb_array", '
                 "or set SDL_VIDEODRIVER=dummy for a headless window"
             ) from exc
+        finally:
+            if headless and not driver_set:
+                del os.environ["SDL_VIDEODRIVER"]
         pygame.display.set_caption(title)
         self.clock = pygame.time.Clock()
 
@@ -218,6 +234,4 @@ class Window:
         self.clock.tick(fps)
 
     def close(self) -> None:
-        pg = self._pg
-        pg.display.quit()
-        pg.quit()
+        self._pg.display.quit()
