@@ -62,6 +62,55 @@ def test_external_loop_example_holds_the_velocity_limits(tmp_path):
     assert f1 <= 1.01 * l1 and f2 <= 1.01 * l2, out
 
 
+def test_sb3_then_filter_example_holds_the_limits_of_a_barely_trained_agent(tmp_path):
+    """examples/sb3_then_filter.py: PPO (1024 steps, normalised actions), raw vs filtered."""
+    out = _run([str(EXAMPLES / "sb3_then_filter.py"), "--quick"], tmp_path)
+    rows = _rows(
+        out,
+        rf"^(\w+)\s+peak \|dq1\| = {NUM} rad/s \(limit {NUM}\)\s+"
+        rf"peak \|dq2\| = {NUM} rad/s \(limit {NUM}\)\s+return = (-?[0-9.]+)",
+    )
+    r1, l1, r2, l2, _ = rows["raw"]
+    assert (l1, l2) == (7.8, 5.0)
+    assert max(r1 / l1, r2 / l2) > 1.5, out  # the agent knows nothing of the limits
+    f1, _, f2, _, _ = rows["filtered"]
+    assert f1 <= 1.01 * l1 and f2 <= 1.01 * l2, out
+    changed = int(re.search(r"\[(\d+)/500 actions changed\]", out).group(1))
+    assert changed > 0, out
+
+
+def test_shipped_policy_example_swings_up_alone_and_filtered(tmp_path):
+    """examples/shipped_policy.py: load_policy == SB3 predict; the filter holds the limits."""
+    out = _run([str(EXAMPLES / "shipped_policy.py"), "--quick"], tmp_path)
+    diff = float(re.search(r"\|pi\(obs\) - SB3 predict\| = ([0-9.e+-]+) N m", out).group(1))
+    assert diff < 1e-5, out
+    rows = _rows(
+        out,
+        rf"^(\w+)\s+upright at {NUM} s\s+peak \|dq1\| = {NUM} rad/s \(limit {NUM}\)\s+"
+        rf"peak \|dq2\| = {NUM} rad/s \(limit {NUM}\)",
+    )
+    t_pol, p1, l1, p2, l2 = rows["policy"]
+    t_f, f1, _, f2, _ = rows["filtered"]
+    assert t_pol < 1.5 and t_f < 1.5, out  # both swing up within the quick episode
+    assert p1 > l1 and p2 > l2, out  # the unshaped policy breaks both limits alone
+    assert f1 <= 1.01 * l1 and f2 <= 1.01 * l2, out
+
+
+def test_crazyflie_random_example_filter_prevents_the_crashes(tmp_path):
+    """examples/crazyflie_random.py: uniformly random rotor speeds, raw vs filtered."""
+    out = _run([str(EXAMPLES / "crazyflie_random.py"), "--quick"], tmp_path)
+    rows = _rows(
+        out,
+        rf"^(\w+)\s+crashed (\d+)/(\d+) \([a-z, -]+\)\s+peak tilt = {NUM} deg\s+"
+        rf"peak speed = {NUM} m/s\s+min z = {NUM} m",
+    )
+    crashed, episodes, *_ = rows["raw"]
+    assert crashed == episodes == 2, out
+    crashed_f, _, tilt_f, speed_f, z_f = rows["filtered"]
+    assert crashed_f == 0, out
+    assert tilt_f <= 45 * 1.02 and speed_f <= 2 * 1.02 and z_f >= 0.15, out  # the envelope
+
+
 # ------------------------------------------------------------------ nmpc-gym bench
 
 
