@@ -28,7 +28,7 @@ gym.register_envs(nmpc_gym)
 
 def tilt_deg(q: np.ndarray) -> float:
     """Angle between the body z-axis and the vertical [deg] (quaternion ``(qw, qx, qy, qz)``)."""
-    w, x, y, z = q / np.linalg.norm(q)
+    _, x, y, _ = q / np.linalg.norm(q)
     return math.degrees(math.acos(min(1.0, max(-1.0, 1.0 - 2.0 * (x * x + y * y)))))
 
 
