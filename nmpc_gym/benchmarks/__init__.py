@@ -9,7 +9,9 @@ ratio against a baseline measured in the same process:
 * ``rollout`` — reference-policy rollouts (numpy, CasADi, compiled), baseline: SB3 ``predict``;
 * ``filter`` — the safety filter over adversarial proposals, baseline: the raw env;
 * ``soak`` — 1e6 env steps and 1e5 filter steps (RSS sampled, steps/s, outputs checked)
-  and a cross-process determinism check (hashes of seeded trajectories).
+  and a cross-process determinism check (hashes of seeded trajectories);
+* ``vector`` — native vector envs (one CasADi map call per step), baseline:
+  ``SyncVectorEnv`` over the single env.
 
 Importing this package (or ``nmpc-gym --help``) loads none of them.
 """
@@ -25,4 +27,5 @@ BENCHMARKS: dict[str, str] = {
     "rollout": "reference-policy rollout time (numpy/CasADi/compiled) vs SB3 predict",
     "filter": "safety filter over adversarial proposals: limit excess, crashes, loop time",
     "soak": "1e6 env + 1e5 filter steps: RSS, steps/s, finite outputs; cross-process determinism",
+    "vector": "native vector env steps/s (one CasADi map call) vs SyncVectorEnv, 1-256 envs",
 }
