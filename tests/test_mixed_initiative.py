@@ -151,3 +151,233 @@ def test_blending_bad_inputs() -> None:
         largest_residual(np.zeros((5, 3)), np.zeros((5, 3)), 5)
     with pytest.raises(ValueError, match="finite"):
         largest_residual(np.full((5, 3), np.nan), np.zeros((5, 3)), 2)
+
+
+# ----------------------------------------------------------------------------- MI OCP (7.2)
+import casadi as ca  # noqa: E402
+import gymnasium as gym  # noqa: E402
+
+import nmpc_gym  # noqa: E402, F401
+from nmpc_gym.envs.arena import MikroKopterArenaEnv, build_arena_scene, load_arena_scene  # noqa: E402
+from nmpc_gym.models.quadrotor import MikroKopter, MikroKopterParams  # noqa: E402
+from nmpc_gym.presets.mixed_initiative import (  # noqa: E402
+    NU_IDX,
+    PILOTS,
+    MixedInitiative,
+    MixedInitiativeParams,
+    SimulatedPilot,
+    mi_ocp,
+    pilot_reference,
+)
+
+
+def test_table_7_1_defaults() -> None:
+    p = MixedInitiativeParams()
+    assert (p.r, p.n_b, p.mu1, p.mu2, p.theta2, p.zeta) == (0.175, 10, 0.99, 0.3, 55.0, 1e-13)
+    assert (p.t_N, p.N, p.dt) == (0.75, 50, pytest.approx(0.015))
+    assert p.Q_eta == (100.0, 100.0, 200.0) and p.Q_nu == (800.0,) * 6
+    assert p.Q_e == (10.0, 3.0, 3.0, 3.0, 3.0, 3.0, 10.0) and p.R == (70.0,) * 4
+    m = MikroKopter()
+    ocp = mi_ocp(m, p)
+    np.testing.assert_array_equal(ocp.lbu, -m.params.tau_max)  # |u| <= 0.1285 from the model
+    np.testing.assert_array_equal(ocp.ubu, m.params.tau_max)
+    assert ocp.idxbx.tolist() == [12, 13, 14, 15]
+    np.testing.assert_allclose(ocp.ubx, m.params.omega_max - p.rotor_margin)
+    np.testing.assert_allclose(ocp.lbx, 0.0 + p.rotor_margin)
+    # limits follow the model's parameters (not retyped)
+    m2 = MikroKopter(MikroKopterParams(tau_max=0.2, omega_max=0.1))
+    ocp2 = mi_ocp(m2, p)
+    assert ocp2.ubu[0] == 0.2 and ocp2.ubx[0] == pytest.approx(0.1 - p.rotor_margin)
+
+
+def test_blended_cost_is_7_2() -> None:
+    m = MikroKopter()
+    p = MixedInitiativeParams()
+    ocp = mi_ocp(m, p)
+    cost = ca.Function(
+        "c", [ocp.x, ocp.u, ocp.pp], [0.5 * ca.bilin(ca.DM(ocp.W), ocp.y_expr, ocp.y_expr)]
+    )
+    cost_e = ca.Function(
+        "ce", [ocp.x, ocp.pp], [0.5 * ca.bilin(ca.DM(ocp.W_e), ocp.y_expr_e, ocp.y_expr_e)]
+    )
+    rng = np.random.default_rng(1)
+    for lam in (1e-6, 0.3, 0.5, 0.97):
+        x = rng.normal(size=16) * 0.3
+        u = rng.normal(size=4) * 0.05
+        eta_r, nu_r = rng.normal(size=3), rng.normal(size=6) * 0.1
+        par = np.concatenate([[lam], eta_r, nu_r])
+        de, dn, e = x[0:3] - eta_r, x[list(NU_IDX)] - nu_r, x[[5, 6, 7, 8, 9, 10, 11]]
+        Qe, Qn, Qh, R = map(np.diag, (p.Q_eta, p.Q_nu, p.Q_e, p.R))
+        L = 0.5 * ((1 - lam) * de @ Qe @ de + lam * dn @ Qn @ dn + (1 - lam) * e @ Qh @ e
+                   + (1 - lam) * u @ R @ u)  # fmt: skip
+        M = L - 0.5 * (1 - lam) * u @ R @ u
+        assert float(cost(x, u, par)) == pytest.approx(L, rel=1e-12)
+        assert float(cost_e(x, par)) == pytest.approx(M, rel=1e-12)
+
+
+def test_pilot_reference_remark_3() -> None:
+    m = MikroKopter()
+    nu = pilot_reference([0.1, -0.2, m.params.m * m.params.g], m)
+    np.testing.assert_allclose(nu, [0.1, -0.2, *[m.hover_speed] * 4])
+    with pytest.raises(ValueError, match="thrust"):
+        pilot_reference([0.0, 0.0, -1.0], m)
+    with pytest.raises(ValueError, match="command"):
+        pilot_reference([0.0, 0.0], m)
+
+
+def _mi(lambda0: float = 0.5, N: int = 10, **kw):
+    params = MixedInitiativeParams(N=N, t_N=0.015 * N, lambda0=lambda0, n_b=min(10, N))
+    return MixedInitiative((0.0, 0.0, 1.0), period=0.015, params=params, codegen=False, **kw)
+
+
+def test_lambda_is_a_stage_parameter() -> None:
+    # the same solver object; lambda decides whether the pilot's roll is followed
+    rolls = {}
+    for lam0 in (0.02, 0.98):
+        mi = _mi(lam0, deadline=False)
+        x, _ = mi.model.hover((0.0, 0.0, 1.0))
+        mi.reset(x)
+        nu = pilot_reference([0.2, 0.0, mi.model.params.m * mi.model.params.g], mi.model)
+        step = mi.step(x, 0.0, nu)
+        assert step.lam == lam0 and step.status == "success"
+        assert np.all(mi.solver._P[0] == lam0)  # all stages
+        rolls[lam0] = float(step.result.x[3:, 3].max())
+    assert rolls[0.98] > 0.1 and rolls[0.02] < 0.25 * rolls[0.98]
+
+
+def test_lambda_updates_from_previous_prediction() -> None:
+    mi = _mi(deadline=False)
+    x, _ = mi.model.hover((0.0, 0.0, 1.0))
+    mi.reset(x)
+    hover = pilot_reference(mi.hover_command(), mi.model)
+    s0 = mi.step(x, 0.0, hover)
+    assert s0.lam == 0.5 and s0.d_res != s0.d_res  # nan: no previous solution
+    s1 = mi.step(x, 0.015, hover)
+    # at lambda0 = 0.5 the torque weight R u^T u of (7.2) lets the prediction sag ~1.5 cm
+    assert s1.d_res < 0.03 and s1.lam == mi.blend.from_distance(s1.d_res) and s1.lam > 0.99
+    # off the reference by 0.15 m: the index drops to the PH of that residual
+    x_off = x.copy()
+    x_off[0] += 0.15
+    mi.step(x_off, 0.03, hover)
+    s3 = mi.step(x_off, 0.045, hover)
+    assert s3.d_res >= 0.15 - 1e-9
+    assert s3.lam <= mi.blend.from_distance(0.15) + 1e-12
+
+
+def test_controller_never_returns_nan() -> None:
+    mi = _mi()
+    x, _ = mi.model.hover((0.0, 0.0, 1.0))
+    mi.reset(x)
+    s = mi.step(np.full(16, np.nan), 0.0, pilot_reference(mi.hover_command(), mi.model))
+    assert s.fallback and np.all(np.isfinite(s.u)) and np.all(np.abs(s.u) <= 0.1285)
+    with pytest.raises(ValueError, match="nu_ref"):
+        mi.step(x, 0.0, [0.0] * 5)
+    with pytest.raises(ValueError, match="nu_ref"):
+        mi.step(x, 0.0, [np.nan] * 6)
+
+
+def test_deadline_rule_returns_previous_stage_1_input() -> None:
+    mi = _mi(deadline=True)
+    mi.solver.time_budget_us = 1e-3  # every step is late
+    x, _ = mi.model.hover((0.0, 0.0, 1.0))
+    mi.reset(x)
+    hover = pilot_reference(mi.hover_command(), mi.model)
+    u_prev_stage1 = mi.solver.U[1].copy()  # the previous solution's stage-1 input
+    s = mi.step(x, 0.0, hover)
+    assert s.status == "deadline" and s.fallback
+    np.testing.assert_allclose(s.u, u_prev_stage1)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"N": 0}, "N must be"), ({"n_b": 60}, "n_b must be <= N"), ({"Q_nu": (1.0,) * 5}, "Q_nu"),
+     ({"R": (-1.0,) * 4}, "R"), ({"rotor_margin": 0.5}, "rotor_margin"), ({"t_N": 0.0}, "t_N")],
+)  # fmt: skip
+def test_mi_params_validated(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        MixedInitiativeParams(**kwargs)
+
+
+# ----------------------------------------------------------------------------- arena env
+def test_arena_scene_is_the_documented_one_and_collision_free() -> None:
+    scene = load_arena_scene()
+    built = build_arena_scene()
+    ref, dt, centres, radii, arena, vr = scene["_arrays"]
+    np.testing.assert_allclose(ref, np.asarray(built["reference"]["p"]), atol=1e-12)
+    np.testing.assert_allclose(centres, np.asarray(built["spheres"]["centres"]))
+    assert dt == 0.015 and vr == 0.35 and len(centres) == 8
+    gap = np.linalg.norm(ref[:, None, :] - centres[None], axis=2) - radii[None] - vr
+    r = MixedInitiativeParams().r
+    assert gap.min() > r  # leaving the reference by r cannot collide
+    assert gap.min() == pytest.approx(0.25, abs=1e-6)
+    assert np.all(np.abs(ref[:, :2]) < arena[:2, 1] - 1.0) and np.all(ref[:, 2] > 0.5)
+    speed = np.linalg.norm(np.diff(ref, axis=0), axis=1) / dt
+    assert speed[0] < 0.01 and speed.max() == pytest.approx(0.76, abs=0.01)
+
+
+def test_arena_env_collision_detected_between_samples() -> None:
+    env = MikroKopterArenaEnv()
+    _, info = env.reset(seed=0)
+    assert not info["collision"] and info["min_clearance"] > 0.3
+    c, rad = env.obstacles.centre[0], env.obstacles.radius[0]
+    gap = rad + env.vehicle_radius + 0.05
+    x0 = env.state
+    x0[0:3] = c - np.array([gap, 0.0, 0.0])
+    # hovering next to the sphere: no collision
+    env.reset(options={"state": x0})
+    _, _, term, _, info = env.step(env.u_hover.astype(np.float32))
+    assert not term and info["min_clearance"] > 0.0
+    # flying through it within one period: both samples clear, the segment is not
+    x1 = x0.copy()
+    x1[6] = 2 * gap / env.dt  # body x = inertial x at level attitude, yaw 0
+    env.reset(options={"state": x1})
+    _, _, term, _, info = env.step(env.u_hover.astype(np.float32))
+    assert term and info["crash"] == "collision" and info["collision"]
+    assert info["min_clearance"] > 0.0 and info["step_min_clearance"] < 0.0
+    with pytest.raises(ValueError, match="scene"):
+        MikroKopterArenaEnv(reference=(0.0, 0.0, 1.0))
+
+
+# ----------------------------------------------------------------------------- wrapper
+def test_mixed_initiative_env_check_env_and_info() -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("nmpc_gym/MikroKopterMixedInitiative-v0", codegen=False,
+                   params={"N": 10, "t_N": 0.15})  # fmt: skip
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(env, skip_render_check=True)
+    _, info = env.reset(seed=0)
+    assert info["lambda"] == 0.5 and info["ball_violation"] == 0.0
+    mi = env.get_wrapper_attr("mi")
+    _, _, term, _, info = env.step(mi.hover_command().astype(np.float32))
+    for key in ("lambda", "distance_to_reference", "ball_violation", "mi_status", "nu_ref",
+                "nu_cmd", "collision", "rotor_speed_violation"):  # fmt: skip
+        assert key in info
+    assert info["mi_status"] == "success" and not term
+    with pytest.raises(ValueError, match="command"):
+        env.step(np.zeros(4, np.float32))
+    with pytest.raises(TypeError, match="MikroKopter"):
+        from nmpc_gym.wrappers.mixed_initiative import MixedInitiativeWrapper
+
+        MixedInitiativeWrapper(gym.make("nmpc_gym/Crazyflie-v0").unwrapped)
+
+
+# ----------------------------------------------------------------------------- pilots
+def test_simulated_pilot_seeded_and_skill_levels() -> None:
+    ref = (0.0, 0.0, 1.0)
+    m = MikroKopter()
+    x, _ = m.hover(ref)
+    cmds = {}
+    for seed in (0, 0, 1):
+        pilot = SimulatedPilot(ref, "novice", dt=0.015, seed=seed, codegen=False)
+        pilot.reset(x, seed=seed)
+        cmds.setdefault(seed, []).append(np.array([pilot.command(x, 0.015 * k) for k in range(5)]))
+    np.testing.assert_array_equal(cmds[0][0], cmds[0][1])
+    assert not np.array_equal(cmds[0][0], cmds[1][0])
+    assert PILOTS["novice"].noise_std > 5 * PILOTS["experienced"].noise_std
+    assert all(a < b for a, b in zip(PILOTS["novice"].Q1, PILOTS["experienced"].Q1, strict=True))
+    with pytest.raises(ValueError, match="skill"):
+        SimulatedPilot(ref, "expert", dt=0.015)
