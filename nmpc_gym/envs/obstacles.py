@@ -196,18 +196,13 @@ class CrazyflieObstacleEnv(CrazyflieEnv):
 
     # ---------------------------------------------------------------- rendering
     def render_frame(self) -> np.ndarray:
-        from nmpc_gym.envs.rendering import Canvas, Viewport
+        from nmpc_gym.envs.rendering import Canvas
 
         img = super().render_frame()
         cv = Canvas(img.shape[1], img.shape[0])
         cv.image = img
-        n = self.RENDER_PANEL
-        (xmin, xmax), (ymin, ymax), (zmin, zmax) = self.arena.tolist()
         obs = self._obs_set
-        for k, (ia, ib, ur, vr) in enumerate(
-            ((0, 1, (xmin, xmax), (ymin, ymax)), (0, 2, (xmin, xmax), (zmin, zmax)))
-        ):
-            view = Viewport(ur, vr, (k * n, 0, n, n), margin=0.06)
+        for (ia, ib, _), view in zip(self.RENDER_VIEWS, self.render_viewports()):  # noqa: B905
             for j in range(len(obs)):
                 trail = self._ball_trails[j] if j < len(self._ball_trails) else []
                 if len(trail) > 1:

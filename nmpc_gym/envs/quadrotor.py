@@ -333,15 +333,38 @@ class QuadrotorEnv(ModelEnv):
     # ---------------------------------------------------------------- rendering
     #: Frame size [px] of ``render()``: two square panels side by side.
     RENDER_PANEL = 400
-    #: Drawn arm length [px] (the vehicle is drawn enlarged, not to arena scale).
-    RENDER_ARM_PX = 18.0
+    #: Drawn arm length [px] (the vehicle is drawn enlarged, not to arena scale; the
+    #: scale bar gives the arena's scale).
+    RENDER_ARM_PX = 30.0
+    #: Border around the arena in each panel, a fraction of the larger arena span.
+    RENDER_MARGIN = 0.08
+    #: ``(state index u, state index v, label)`` of the two panels.
+    RENDER_VIEWS = ((0, 1, "top view (x-y)"), (0, 2, "side view (x-z)"))
+
+    def render_viewports(self) -> list[Any]:
+        """The :class:`~nmpc_gym.envs.rendering.Viewport` of each panel of
+        :meth:`render_frame` (world metres -> pixels), for drawing on top of a frame."""
+        from nmpc_gym.envs.rendering import Viewport
+
+        n, m = self.RENDER_PANEL, self.RENDER_MARGIN
+        return [
+            Viewport(tuple(self.arena[ia]), tuple(self.arena[ib]), (k * n, 0, n, n), margin=m)
+            for k, (ia, ib, _) in enumerate(self.RENDER_VIEWS)
+        ]
 
     def render_frame(self) -> np.ndarray:
-        from nmpc_gym.envs.rendering import Canvas, Viewport
+        """Top view (x-y) and side view (x-z) of the arena, 800 x 400 px.
+
+        Each panel is labelled and has a scale bar; the vehicle is drawn enlarged (arms
+        ``RENDER_ARM_PX`` long, rotor 1 red, the body z-axis green), with its trail, the
+        reference (green circle) and, for a moving reference, its next 5 s (light
+        green). The simulated time is printed bottom right, a crash in red bottom left
+        (and the frame gets a red border).
+        """
+        from nmpc_gym.envs.rendering import Canvas, nice_length
 
         n = self.RENDER_PANEL
         cv = Canvas(2 * n, n, background=(250, 250, 250))
-        (xmin, xmax), (ymin, ymax), (zmin, zmax) = self.arena.tolist()
         x = self._x
         finite = _isfinite_all(x)
         R = self.body_to_inertial(x) if finite else np.eye(3)
@@ -349,23 +372,31 @@ class QuadrotorEnv(ModelEnv):
         trail = np.array(self._trail) if self._trail else x[None, 0:3]
         ref = np.asarray(self._ref)
         future = self._future_reference()
-        # panel 0: top view (x right, y up); panel 1: side view (x right, z up)
-        for k, (ia, ib, (amin, amax), (bmin, bmax)) in enumerate(
-            ((0, 1, (xmin, xmax), (ymin, ymax)), (0, 2, (xmin, xmax), (zmin, zmax)))
+        ink, grey = (40, 40, 40), (120, 120, 120)
+        for k, ((ia, ib, label), view) in enumerate(
+            zip(self.RENDER_VIEWS, self.render_viewports())  # noqa: B905
         ):
-            view = Viewport((amin, amax), (bmin, bmax), (k * n, 0, n, n), margin=0.06)
+            (amin, amax), (bmin, bmax) = self.arena[ia], self.arena[ib]
             c0, r0 = view(amin, bmax)
             c1, r1 = view(amax, bmin)
             cv.rect(c0, r0, c1, r1, (255, 255, 255))
             cv.rect(c0, r0, c1, r1, (170, 170, 170), width=1.5)
-            if k == 1:  # ground
-                cv.line(view(amin, zmin), view(amax, zmin), (130, 90, 50), width=3)
+            cv.text((k * n + n / 2, 6), label, ink, scale=2, anchor="center")
+            names = "xyz"
+            cv.text((c1 - 4, r1 + 4), names[ia], grey, scale=2, anchor="right")
+            cv.text((c0 - 4, r0 + 2), names[ib], grey, scale=2, anchor="right")
+            if ib == 2:  # ground
+                cv.line(view(amin, bmin), view(amax, bmin), (130, 90, 50), width=3)
+            # scale bar, bottom left (inside the top view's arena, under the side view's)
+            bar = nice_length(amax - amin)
+            y_bar = r1 - 12 if ib != 2 else min(r1 + 44, n - 30)
+            cv.scale_bar((c0 + 12, y_bar), bar * view.scale, f"{bar:g} m", ink, scale=2)
             if future is not None:
                 cv.polyline([view(p[ia], p[ib]) for p in future], (150, 200, 150), width=1.5)
-            cv.polyline([view(p[ia], p[ib]) for p in trail], (120, 160, 230), width=1.5)
+            cv.polyline([view(p[ia], p[ib]) for p in trail], (120, 160, 230), width=2)
             rc = view(ref[ia], ref[ib])
-            cv.circle(rc, 7, (40, 160, 60), width=2)
-            cv.cross(rc, 4, (40, 160, 60), width=2)
+            cv.circle(rc, 9, (40, 160, 60), width=2.5)
+            cv.cross(rc, 5, (40, 160, 60), width=2.5)
             if not finite:
                 continue
             c = view(x[ia], x[ib])
@@ -373,15 +404,17 @@ class QuadrotorEnv(ModelEnv):
             for j, rb in enumerate(rotors_b):
                 d = R @ rb  # unit arm direction, inertial
                 tip = (c[0] + arm * d[ia], c[1] - arm * d[ib])
-                cv.line(c, tip, (60, 60, 60), width=3)
-                cv.circle(tip, 5, (210, 60, 50) if j == 0 else (70, 70, 200))
+                cv.line(c, tip, (60, 60, 60), width=4)
+                color = (210, 60, 50) if j == 0 else (70, 70, 200)
+                cv.circle(tip, 8, color, width=2.5)
+                cv.circle(tip, 3, color)
             up = R[:, 2]
-            cv.line(
-                c, (c[0] + 0.8 * arm * up[ia], c[1] - 0.8 * arm * up[ib]), (40, 160, 60), width=2
-            )
-            cv.circle(c, 4, (20, 20, 20))
+            cv.line(c, (c[0] + 0.9 * arm * up[ia], c[1] - 0.9 * arm * up[ib]), (40, 160, 60), 3)
+            cv.circle(c, 5, (20, 20, 20))
         cv.line((n, 0), (n, n), (120, 120, 120), width=2)
+        cv.text((2 * n - 10, n - 24), f"t = {self._t:.2f} s", ink, scale=2, anchor="right")
         if self._crash:
+            cv.text((n + 10, n - 24), f"crash: {self._crash}", (220, 30, 30), scale=2)
             cv.rect(1, 1, 2 * n - 1, n - 1, (220, 30, 30), width=4)
         return cv.image
 
@@ -477,9 +510,10 @@ class CrazyflieEnv(QuadrotorEnv):
     * ``normalize_actions``: ``True`` for actions in ``[-1, 1]`` mapped affinely onto the
       physical box (``info`` then also has ``action_low`` / ``action_high``; see
       :class:`~nmpc_gym.envs.base.ModelEnv`); default ``False``: physical units;
-    * ``render_mode``: ``"rgb_array"`` (800x400x3 ``uint8``: top view x-y and side view
-      x-z, arena, trail, reference marker, vehicle drawn enlarged with rotor 1 red;
-      numpy only) or ``"human"`` (pygame window, ``pip install "nmpc_gym[viz]"``).
+    * ``render_mode``: ``"rgb_array"`` (800x400x3 ``uint8``: labelled top view x-y and
+      side view x-z with scale bars, arena, trail, reference marker, vehicle drawn
+      enlarged with rotor 1 red, simulated time and crash reason; numpy only) or
+      ``"human"`` (pygame window, ``pip install "nmpc_gym[viz]"``).
 
     ## Info
     ``state``, ``time``, ``applied_action``, ``action_saturated``, ``reference`` (current

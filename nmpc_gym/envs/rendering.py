@@ -19,9 +19,76 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["Canvas", "Viewport", "Window"]
+__all__ = ["Canvas", "Viewport", "Window", "nice_length", "text_size"]
 
 Color = tuple[int, int, int]
+
+# 5 x 7 bitmap font (rows top to bottom, "#" = ink): digits, lower-case letters (upper case
+# is drawn in lower case) and the punctuation labels need. Enough for time stamps, units
+# and view labels without a font library.
+_GLYPHS: dict[str, str] = {
+    "0": ".###. #...# #..## #.#.# ##..# #...# .###.",
+    "1": "..#.. .##.. ..#.. ..#.. ..#.. ..#.. .###.",
+    "2": ".###. #...# ....# ...#. ..#.. .#... #####",
+    "3": "##### ...#. ..#.. ...#. ....# #...# .###.",
+    "4": "...#. ..##. .#.#. #..#. ##### ...#. ...#.",
+    "5": "##### #.... ####. ....# ....# #...# .###.",
+    "6": "..##. .#... #.... ####. #...# #...# .###.",
+    "7": "##### ....# ...#. ..#.. .#... .#... .#...",
+    "8": ".###. #...# #...# .###. #...# #...# .###.",
+    "9": ".###. #...# #...# .#### ....# ...#. .##..",
+    "a": "..... ..... .###. ....# .#### #...# .####",
+    "b": "#.... #.... #.##. ##..# #...# #...# ####.",
+    "c": "..... ..... .###. #.... #.... #...# .###.",
+    "d": "....# ....# .##.# #..## #...# #...# .####",
+    "e": "..... ..... .###. #...# ##### #.... .###.",
+    "f": "..##. .#..# .#... ###.. .#... .#... .#...",
+    "g": "..... ..... .#### #...# .#### ....# ####.",
+    "h": "#.... #.... #.##. ##..# #...# #...# #...#",
+    "i": "..#.. ..... .##.. ..#.. ..#.. ..#.. .###.",
+    "j": "...#. ..... ..##. ...#. ...#. #..#. .##..",
+    "k": "#.... #.... #..#. #.#.. ##... #.#.. #..#.",
+    "l": ".##.. ..#.. ..#.. ..#.. ..#.. ..#.. .###.",
+    "m": "..... ..... ##.#. #.#.# #.#.# #...# #...#",
+    "n": "..... ..... #.##. ##..# #...# #...# #...#",
+    "o": "..... ..... .###. #...# #...# #...# .###.",
+    "p": "..... ..... ####. #...# #...# ####. #....",
+    "q": "..... ..... .#### #...# #...# .#### ....#",
+    "r": "..... ..... #.##. ##..# #.... #.... #....",
+    "s": "..... ..... .###. #.... .###. ....# ####.",
+    "t": ".#... .#... ###.. .#... .#... .#..# ..##.",
+    "u": "..... ..... #...# #...# #...# #..## .##.#",
+    "v": "..... ..... #...# #...# #...# .#.#. ..#..",
+    "w": "..... ..... #...# #...# #.#.# #.#.# .#.#.",
+    "x": "..... ..... #...# .#.#. ..#.. .#.#. #...#",
+    "y": "..... ..... #...# #...# .#### ....# ####.",
+    "z": "..... ..... ##### ...#. ..#.. .#... #####",
+    " ": "..... ..... ..... ..... ..... ..... .....",
+    ".": "..... ..... ..... ..... ..... .##.. .##..",
+    ",": "..... ..... ..... ..... .##.. ..#.. .#...",
+    ":": "..... .##.. .##.. ..... .##.. .##.. .....",
+    "=": "..... ..... ##### ..... ##### ..... .....",
+    "+": "..... ..#.. ..#.. ##### ..#.. ..#.. .....",
+    "-": "..... ..... ..... ##### ..... ..... .....",
+    "(": "...#. ..#.. .#... .#... .#... ..#.. ...#.",
+    ")": ".#... ..#.. ...#. ...#. ...#. ..#.. .#...",
+    "/": "..... ....# ...#. ..#.. .#... #.... .....",
+    "%": "##... ##..# ...#. ..#.. .#... #..## ...##",
+    "_": "..... ..... ..... ..... ..... ..... #####",
+    "|": "..#.. ..#.. ..#.. ..#.. ..#.. ..#.. ..#..",
+    "?": ".###. #...# ....# ...#. ..#.. ..... ..#..",
+}
+_GLYPH_MASKS = {
+    ch: np.array([[c == "#" for c in row] for row in rows.split()], dtype=bool)
+    for ch, rows in _GLYPHS.items()
+}
+#: glyph cell (width incl. one column of spacing, height) in font pixels
+GLYPH_W, GLYPH_H = 6, 7
+
+
+def text_size(text: str, scale: int = 2) -> tuple[int, int]:
+    """``(width, height)`` in pixels of :meth:`Canvas.text` for ``text`` at ``scale``."""
+    return max(len(text) * GLYPH_W - 1, 0) * scale, GLYPH_H * scale
 
 
 class Canvas:
@@ -147,6 +214,67 @@ class Canvas:
         cx, cy = float(center[0]), float(center[1])
         self.line((cx - size, cy - size), (cx + size, cy + size), color, width)
         self.line((cx - size, cy + size), (cx + size, cy - size), color, width)
+
+    def text(
+        self,
+        pos: Sequence[float],
+        text: str,
+        color: Color = (30, 30, 30),
+        scale: int = 2,
+        anchor: str = "left",
+        background: Color | None = None,
+    ) -> None:
+        """``text`` in the built-in 5x7 bitmap font, ``scale`` pixels per font pixel.
+
+        ``pos`` is the top-left corner (``anchor="left"``), the top centre (``"center"``)
+        or the top-right corner (``"right"``); upper case is drawn in lower case and
+        characters outside the font as ``?``. ``background`` fills the text's box first
+        (one font pixel of padding), so labels stay legible over drawings.
+        """
+        scale = max(int(scale), 1)
+        w, h = text_size(text, scale)
+        x0 = float(pos[0]) - {"left": 0.0, "center": w / 2.0, "right": float(w)}[anchor]
+        x0, y0 = round(x0), round(float(pos[1]))
+        if background is not None:
+            self.rect(x0 - scale, y0 - scale, x0 + w + scale, y0 + h + scale, background)
+        for i, ch in enumerate(text.lower()):
+            mask = _GLYPH_MASKS.get(ch, _GLYPH_MASKS["?"])
+            if ch == " ":
+                continue
+            big = np.kron(mask, np.ones((scale, scale), dtype=bool))
+            c0, r0 = x0 + i * GLYPH_W * scale, y0
+            box = self._box(c0, c0 + big.shape[1] - 1, r0, r0 + big.shape[0] - 1)
+            if box is None:
+                continue
+            bc0, bc1, br0, br1 = box
+            self._paint(box, big[br0 - r0 : br1 - r0, bc0 - c0 : bc1 - c0], color)
+
+    def scale_bar(
+        self,
+        start: Sequence[float],
+        length_px: float,
+        label: str,
+        color: Color = (30, 30, 30),
+        scale: int = 2,
+    ) -> None:
+        """A horizontal scale bar from ``start`` (left end, pixels) with end ticks and
+        ``label`` centred above it."""
+        x, y = float(start[0]), float(start[1])
+        self.line((x, y), (x + length_px, y), color, width=2)
+        for xe in (x, x + length_px):
+            self.line((xe, y - 4), (xe, y + 4), color, width=2)
+        self.text((x + length_px / 2.0, y - 6 - GLYPH_H * scale), label, color, scale, "center")
+
+
+def nice_length(span: float, fraction: float = 0.2) -> float:
+    """A round length (1, 2 or 5 times a power of ten) near ``fraction * span``, for a
+    scale bar."""
+    target = max(float(span) * fraction, 1e-12)
+    exp = np.floor(np.log10(target))
+    for m in (5.0, 2.0, 1.0):
+        if m * 10**exp <= target:
+            return float(m * 10**exp)
+    return float(10**exp)
 
 
 class Viewport:
