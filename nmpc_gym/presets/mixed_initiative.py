@@ -300,7 +300,7 @@ class MixedInitiative:
     Example:
         >>> mi = MixedInitiative((0.0, 0.0, 1.0), period=0.015, codegen=False, deadline=False)
         >>> x, _ = mi.model.hover((0.0, 0.0, 1.0))
-        >>> step = mi.step(x, 0.0, mi.hover_command())
+        >>> step = mi.step(x, 0.0, pilot_reference(mi.hover_command(), mi.model))
         >>> round(step.lam, 2), step.status
         (0.5, 'success')
     """
