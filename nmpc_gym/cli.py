@@ -36,6 +36,12 @@ def _bench(args: argparse.Namespace, rest: list[str]) -> int:
     return int(module.main(rest, prog=f"nmpc-gym bench {args.name}") or 0)
 
 
+def _sweep(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.sweep.command import main as sweep_main
+
+    return int(sweep_main(rest, prog="nmpc-gym sweep") or 0)
+
+
 def _crazyflie(args: argparse.Namespace, rest: list[str]) -> int:
     from nmpc_gym.experiments.crazyflie import run
 
@@ -66,6 +72,14 @@ def main(argv: list[str] | None = None) -> int:
         "train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False
     )
     p.set_defaults(func=_train, forward=True)
+
+    p = sub.add_parser(
+        "sweep",
+        help="run a grid experiment x configuration x seed from a TOML/JSON config "
+        "(process pool or Ray, resumable)",
+        add_help=False,
+    )
+    p.set_defaults(func=_sweep, forward=True)
 
     from nmpc_gym.experiments import crazyflie  # import-light: the experiments load on run
 
