@@ -21,6 +21,7 @@ from nmpc_gym.obstacles import (
     ballistic,
 )
 from nmpc_gym.presets.crazyflie import (
+    OBSTACLE_BAND_WEIGHT,
     OBSTACLE_CLEARANCE,
     obstacle_filter,
     obstacle_ocp,
@@ -92,7 +93,8 @@ def test_bad_obstacles_raise_clear_errors() -> None:
 
 
 def test_obstacle_ocp_is_6_3() -> None:
-    ocp, cons = obstacle_ocp(capacity=3, formulation="squared", N=50)
+    ocp, cons = obstacle_ocp(capacity=3, formulation="squared", N=50,
+                             constraint_options={"penalty": "l1"})  # fmt: skip
     W, _ = obstacle_weights()
     assert ocp.N == 50 and float(ocp.dt[0]) == gym.spec("nmpc_gym/CrazyflieBalls-v0").kwargs.get(
         "dt", 0.015
@@ -361,6 +363,8 @@ def test_balls_command_quick(tmp_path) -> None:
         "lcl",
         "lcl_tight",
         "squared",
+        "lcl_l1",
+        "squared_l1",
         "reference",
     }
     for name in ("balls.json", "balls.csv", "balls_scenes.json", "balls_trajectories.png"):
@@ -374,8 +378,14 @@ def test_obstacle_filter_ocp_stacks_envelope_and_obstacles(bounds: bool) -> None
     ocp, sp = obstacle_filter(env, "lcl", N=20, bounds=bounds)
     n_env = 2 if bounds else 3  # tilt, speed (+ the floor as a row)
     assert ocp.N == 20 and ocp.nh == n_env + 3 and ocp.nh_e == 3 and ocp.n_p == 12
-    np.testing.assert_array_equal(ocp.zl[-3:], 14.5e3)
+    # the real-time L2 band rows (zero L1 part); the thesis' L1 rows on request
+    np.testing.assert_array_equal(ocp.zl[-3:], 0.0)
+    np.testing.assert_array_equal(ocp.Zl[-3:], OBSTACLE_BAND_WEIGHT)
     np.testing.assert_array_equal(ocp.lh[-3:], 0.0)
+    ocp1, _ = obstacle_filter(env, "lcl", N=20, bounds=bounds,
+                              constraint_options={"penalty": "l1"})  # fmt: skip
+    np.testing.assert_array_equal(ocp1.zl[-3:], 14.5e3)
+    np.testing.assert_array_equal(ocp1.Zl[-3:], 0.0)
     assert (len(ocp.idxsbx) > 0) == bounds
     env.reset(seed=0)
     P = sp(env, 0.015 * np.arange(21))
@@ -422,3 +432,77 @@ def test_tightened_clearance_keeps_d_between_the_nodes() -> None:
     assert float(tightened_clearance(D_C, 0.0, dt)) == D_C
     with pytest.raises(ValueError):
         tightened_clearance(D_C, -1.0, dt)
+
+
+# ---------------------------------------------------------------------------- real-time rows
+@pytest.mark.parametrize("form", ["lcl", "squared"])
+def test_band_rows_hold_d_plus_band_with_the_same_weight_per_metre(form: str) -> None:
+    cons = ObstacleConstraints(lambda x: x, 1, formulation=form, penalty="l2", band=0.01,
+                               band_weight=1e6)  # fmt: skip
+    o = cons.ocp_options()
+    assert o["zl"][0] == 0.0 and o["Zl"][0] > 0
+    P = cons.stage_params([[0.0, 0.0, 0.0]], 1)
+    # zero on the sphere of radius d_C + band
+    assert _h(cons, [0.21, 0.0, 0.0], P[0])[0] == pytest.approx(0.0, abs=1e-8)
+    # the L2 cost of a 1 mm violation of the band is the same for both formulations
+    r = 0.209
+    cost = 0.5 * o["Zl"][0] * _h(cons, [r, 0.0, 0.0], P[0])[0] ** 2
+    assert cost == pytest.approx(0.5 * 1e6 * 1e-3**2, rel=0.02)
+    both = ObstacleConstraints(lambda x: x, 2, penalty="l1+l2", band=0.01)
+    assert both.n_rows == 4
+    np.testing.assert_array_equal(both.ocp_options()["zl"], [14.5e3, 14.5e3, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    "args",
+    [{"penalty": "l3"}, {"band": -0.1}, {"band": np.nan}, {"band_weight": 0.0},
+     {"band_weight": np.inf}],
+)  # fmt: skip
+def test_band_arguments_are_validated(args) -> None:
+    with pytest.raises(ValueError, match=next(iter(args))):
+        ObstacleConstraints(lambda x: x, 2, **args)
+
+
+def test_stage_params_nearest_per_stage_along_the_plan() -> None:
+    # the vehicle at the start; two spheres near it, one 1 m ahead on the plan
+    env = gym.make("nmpc_gym/CrazyflieClutter-v0", init_noise=0.0)
+    env.reset(options={"scene": {"centres": [[0.3, 0, 0.4], [0, 0.3, 0.4], [1.0, 0, 0.4]]}})
+    cons = ObstacleConstraints(lambda x: x[0:3], 2)
+    ts = np.linspace(0.0, 1.0, 11)
+    plan = np.zeros((11, 3))
+    plan[:, 0], plan[:, 2] = ts, 0.4  # flies along x at 1 m/s
+    P = obstacle_stage_params(cons, overflow="nearest")(env, ts, plan).reshape(11, 2, 4)
+    assert {tuple(c) for c in P[0, :, :3]} == {(0.3, 0, 0.4), (0, 0.3, 0.4)}
+    assert (1.0, 0.0, 0.4) in {tuple(c) for c in P[-1, :, :3]}  # the sphere ahead, later
+    # without a plan: the vehicle moves on with its velocity (hovering: stays)
+    P0 = obstacle_stage_params(cons, overflow="nearest")(env, ts).reshape(11, 2, 4)
+    assert all((1.0, 0.0, 0.4) not in {tuple(c) for c in P0[k, :, :3]} for k in range(11))
+    with pytest.raises(ValueError, match="plan"):
+        obstacle_stage_params(cons, overflow="nearest")(env, ts, np.full((11, 3), np.nan))
+
+
+def test_bad_obstacles_give_named_errors_not_crashes(reference) -> None:
+    from nmpc_gym.experiments.obstacles.harness import Planner
+
+    # a NaN obstacle is rejected by the env (named), before anything changes
+    with pytest.raises(ValueError, match="finite"):
+        gym.make("nmpc_gym/CrazyflieClutter-v0").reset(
+            options={"scene": {"centres": [[np.nan, 0.0, 0.4]]}}
+        )
+    env = gym.make("nmpc_gym/CrazyflieClutter-v0", reference=reference, init_noise=0.0)
+    # a NaN predicted by a user predictor: a named error from the stage parameters
+    cons = ObstacleConstraints(lambda x: x[0:3], 2)
+    env.reset(options={"scene": {"centres": [[1.0, 0.0, 0.4]]}})
+    bad = obstacle_stage_params(cons, predictor=lambda o, t: np.full((t.size, 1, 3), np.nan))
+    with pytest.raises(ValueError, match="not finite"):
+        bad(env, np.zeros(3))
+    # more obstacles than slots with overflow="raise": named; "nearest": flies on
+    env.reset(options={"scene": {"centres": [[1.0, 0, 0.4], [1.5, 0, 0.4], [2.0, 0, 0.4]]}})
+    with pytest.raises(ValueError, match="capacity=2"):
+        obstacle_stage_params(cons)(env, np.zeros(3))
+    planner = Planner(env, reference, "squared", capacity=2, codegen=False)
+    planner.reset()
+    for _ in range(3):
+        u = planner(env)
+        assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 22))
+        env.step(u)

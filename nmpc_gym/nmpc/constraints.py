@@ -57,6 +57,8 @@ __all__ = [
 
 #: The selectable formulations: (6.1) and (6.2).
 FORMULATIONS = ("lcl", "squared")
+#: Slack penalties of the rows: the thesis' exact L1 (6.3a, 6.3e-f), an L2 band, both.
+PENALTIES = ("l1", "l2", "l1+l2")
 
 Formulation = Literal["lcl", "squared"]
 
@@ -101,7 +103,14 @@ class ObstacleConstraints:
         d_max: float = 1.0e5,
         p_offset: int = 0,
         dim: int = 3,
+        band: float = 0.0,
+        band_weight: float = 1.0e5,
+        penalty: str = "l1",
     ) -> None:
+        if penalty not in PENALTIES:
+            raise ValueError(
+                f"ObstacleConstraints: penalty must be one of {PENALTIES}, got {penalty!r}"
+            )
         if formulation not in FORMULATIONS:
             raise ValueError(
                 f"ObstacleConstraints: formulation must be one of {FORMULATIONS}, "
@@ -120,6 +129,12 @@ class ObstacleConstraints:
             raise ValueError(
                 f"ObstacleConstraints: d_max must be finite and > clearance, got {d_max!r}"
             )
+        for name, v in (("band", band), ("band_weight", band_weight)):
+            if not (np.isfinite(v) and v >= 0) or (name == "band_weight" and v == 0):
+                raise ValueError(
+                    f"ObstacleConstraints: {name} must be finite and >= 0 (band_weight > 0 "
+                    f"with a band), got {v!r}"
+                )
         if not isinstance(p_offset, (int, np.integer)) or p_offset < 0:
             raise ValueError(
                 f"ObstacleConstraints: p_offset must be an integer >= 0, got {p_offset!r}"
@@ -135,6 +150,9 @@ class ObstacleConstraints:
         self.dim = int(dim)
         self.per_slot = self.dim + 1
         self.n_p = self.p_offset + self.per_slot * self.capacity
+        self.band = float(band)
+        self.band_weight = float(band_weight)
+        self.penalty = penalty
 
     # ------------------------------------------------------------------ expressions
     def _position(self, x: Any) -> ca.SX:
@@ -158,21 +176,32 @@ class ObstacleConstraints:
         e = q - p[k : k + self.dim]
         return ca.dot(e, e)
 
-    def _row(self, x: Any, p: Any, j: int) -> ca.SX:
+    def _row(self, x: Any, p: Any, j: int, extra: float = 0.0) -> ca.SX:
         k = self.p_offset + self.per_slot * j
-        d = p[k + self.dim]
+        d = p[k + self.dim] + extra
         if self.formulation == "lcl":  # (6.1): ||p - o|| - d >= 0
             return ca.sqrt(self._sq(x, p, j) + self.EPS_SQRT) - d
         return self._sq(x, p, j) - d * d  # (6.2): ||p - o||^2 - d^2 >= 0
 
+    @property
+    def n_rows(self) -> int:
+        """Rows per stage: ``capacity``, twice that with ``penalty="l1+l2"``."""
+        return self.capacity * (2 if self.penalty == "l1+l2" else 1)
+
     def h(self, x: Any, u: Any, p: Any) -> ca.SX:
-        """The stage rows ``h_j(x, p) >= 0`` (6.3e), one per slot (``con_h_expr``)."""
+        """The stage rows ``h_j(x, p) >= 0`` (``con_h_expr``), one per slot: (6.3e) with
+        the L1 penalty, and/or the L2 rows of the clearance ``d + band``."""
         if p.numel() < self.n_p:
             raise ValueError(
                 f"ObstacleConstraints: the OCP has {p.numel()} stage parameters, "
                 f"need n_p = {self.n_p}"
             )
-        return ca.vertcat(*(self._row(x, p, j) for j in range(self.capacity)))
+        rows = []
+        if self.penalty in ("l1", "l1+l2"):
+            rows += [self._row(x, p, j) for j in range(self.capacity)]
+        if self.penalty in ("l2", "l1+l2"):
+            rows += [self._row(x, p, j, self.band) for j in range(self.capacity)]
+        return ca.vertcat(*rows)
 
     def h_e(self, x: Any, p: Any) -> ca.SX:
         """The terminal rows (``con_h_expr_e``), the same as :meth:`h`."""
@@ -195,30 +224,45 @@ class ObstacleConstraints:
         Merge with the robot's options; an OCP that has other nonlinear constraints
         must stack them itself (``h`` is public).
         """
-        K = self.capacity
+        K, R = self.capacity, self.n_rows
+        Z = np.zeros(R)
+        z_l, z_u = np.zeros(R), np.zeros(R)
+        n1 = K if self.penalty != "l2" else 0  # the L1 rows (6.3e-f) come first
+        z_l[:n1], z_u[:n1] = self.mu_l, self.mu_u
+        Z[n1:] = self.band_row_weight
         opts: dict[str, Any] = {
             "n_p": self.n_p,
             "con_h_expr": self.h,
-            "lh": np.zeros(K),
-            "uh": np.full(K, self.upper),
-            "idxsh": np.arange(K),
-            "Zl": np.zeros(K),
-            "Zu": np.zeros(K),
-            "zl": np.full(K, self.mu_l),
-            "zu": np.full(K, self.mu_u),
+            "lh": np.zeros(R),
+            "uh": np.full(R, self.upper),
+            "idxsh": np.arange(R),
+            "Zl": Z.copy(),
+            "Zu": Z.copy(),
+            "zl": z_l,
+            "zu": z_u,
         }
         if terminal:
             opts.update(
                 con_h_expr_e=self.h_e,
-                lh_e=np.zeros(K),
-                uh_e=np.full(K, self.upper),
-                idxsh_e=np.arange(K),
-                Zl_e=np.zeros(K),
-                Zu_e=np.zeros(K),
-                zl_e=np.full(K, self.mu_l),
-                zu_e=np.full(K, self.mu_u),
+                lh_e=np.zeros(R),
+                uh_e=np.full(R, self.upper),
+                idxsh_e=np.arange(R),
+                Zl_e=Z.copy(),
+                Zu_e=Z.copy(),
+                zl_e=z_l.copy(),
+                zu_e=z_u.copy(),
             )
         return opts
+
+    @property
+    def band_row_weight(self) -> float:
+        """The L2 weight ``Z`` of a band row, the same per metre of distance for both
+        formulations: :attr:`band_weight` for (6.1) (its row is in m); divided by
+        ``(2 (d_C + band))^2`` for (6.2) (its row is in m^2 and changes by ``2 r`` per
+        metre at the band's boundary ``r = d_C + band``)."""
+        if self.formulation == "lcl":
+            return self.band_weight
+        return self.band_weight / (2.0 * (self.clearance + self.band)) ** 2
 
     # ------------------------------------------------------------------ parameters
     def stage_params(

@@ -477,6 +477,22 @@ def smooth_step(
 # ---------------------------------------------------------------------------- obstacles (ch. 6)
 #: Clearance ``d_C`` of sec. 6.4.1 [m] (robot size, obstacle size and a safety margin).
 OBSTACLE_CLEARANCE = 0.2
+#: Real-time obstacle rows (the default of the planner and filter presets): an L2 band
+#: ``||p - o|| >= d_C + OBSTACLE_BAND`` with ``Z = OBSTACLE_BAND_WEIGHT`` per m^2 of
+#: distance (the same per metre for (6.1) and (6.2)) instead of the exact L1 penalty of
+#: (6.3a). Why: a violated pure-L1 side sits at the kink of its penalty, which the
+#: engine's Riccati active set cannot represent, so every constrained RTI went to the
+#: dense QP in 200 inputs (median 8.6 ms, p99 27 ms, up to 2 s in the clutter); with
+#: the L2 band every constrained RTI of the balls / clutter runs stays in the O(N)
+#: Riccati active set (median 0.6-0.8 ms). The band's violation is ``lambda / Z``
+#: (below 2 mm at these weights), so ``d_C`` itself holds. ``penalty="l1"`` is the
+#: thesis' exact formulation.
+OBSTACLE_BAND = 0.003
+OBSTACLE_BAND_WEIGHT = 1.0e6
+OBSTACLE_PENALTY = "l2"
+#: Riccati active-set sweeps of the obstacle planner (the engine's default 10 left some
+#: clutter steps with 3-4 active spheres to the dense QP).
+OBSTACLE_RICCATI_ITERS = 30
 
 
 def obstacle_weights() -> tuple[np.ndarray, np.ndarray]:
@@ -493,13 +509,20 @@ def obstacle_constraints(
     capacity: int = 2,
     formulation: str = "lcl",
     clearance: float = OBSTACLE_CLEARANCE,
+    penalty: str = OBSTACLE_PENALTY,
     **kwargs: Any,
 ) -> ObstacleConstraints:
-    """The soft obstacle constraints (6.3e-f) on the Crazyflie's position ``x[0:3]``,
-    penalties (6.5) (``mu_l = 14.5e3``, ``mu_u = 14.2e3``), ``d_C = 0.2 m``, ``d_M = 1e5 m``."""
+    """The soft obstacle constraints on the Crazyflie's position ``x[0:3]``, ``d_C = 0.2 m``,
+    ``d_M = 1e5 m``: ``penalty="l1"`` is (6.3e-f) with the penalties (6.5)
+    (``mu_l = 14.5e3``, ``mu_u = 14.2e3``); the default ``"l2"`` the real-time band
+    (:data:`OBSTACLE_BAND`, :data:`OBSTACLE_BAND_WEIGHT`)."""
+    if penalty != "l1":
+        kwargs.setdefault("band", OBSTACLE_BAND)
+        kwargs.setdefault("band_weight", OBSTACLE_BAND_WEIGHT)
     return ObstacleConstraints(
-        lambda x: x[0:3], capacity, clearance=clearance, formulation=formulation, **kwargs
-    )
+        lambda x: x[0:3], capacity, clearance=clearance, formulation=formulation,
+        penalty=penalty, **kwargs,
+    )  # fmt: skip
 
 
 def obstacle_ocp_options(
@@ -508,6 +531,7 @@ def obstacle_ocp_options(
     clearance: float = OBSTACLE_CLEARANCE,
     N: int = 50,
     terminal: bool = True,
+    **constraint_options: Any,
 ) -> tuple[dict[str, Any], ObstacleConstraints]:
     """The options of OCP (6.3) on top of :func:`crazyflie_ocp`: ``(options, constraints)``.
 
@@ -516,7 +540,7 @@ def obstacle_ocp_options(
     penalties (6.5); every slot parked in the default ``p``. For
     :class:`PositionNMPC` (``PositionNMPC(ref, N=N, **options)``) or :func:`crazyflie_ocp`.
     """
-    cons = obstacle_constraints(capacity, formulation, clearance)
+    cons = obstacle_constraints(capacity, formulation, clearance, **constraint_options)
     W, W_e = obstacle_weights()
     opts: dict[str, Any] = {"W": W, "W_e": W_e, **cons.ocp_options(terminal)}
     opts["p"] = cons.stage_params(np.zeros((0, 3)), N + 1)
@@ -532,6 +556,7 @@ def obstacle_ocp(
     model: Crazyflie | None = None,
     clearance: float = OBSTACLE_CLEARANCE,
     position: Any = (0.0, 0.0, 0.0),
+    constraint_options: dict[str, Any] | None = None,
     **options: Any,
 ) -> tuple[OCP, ObstacleConstraints]:
     """OCP (6.3) of the Crazyflie among ``capacity`` obstacles: ``(ocp, constraints)``.
@@ -543,11 +568,14 @@ def obstacle_ocp(
     the L1 penalties (6.5) (:func:`obstacle_ocp_options`). Obstacle centres are stage
     parameters: set them with ``solver.set_params(constraints.stage_params(centres,
     N + 1))``; at build every slot is parked. The cost reference is hover at
-    ``position`` until set (``set_reference``). Extra ``options`` go to
-    :class:`~nmpc_gym.nmpc.OCP`.
+    ``position`` until set (``set_reference``). ``constraint_options`` go to
+    :func:`obstacle_constraints` (``{"penalty": "l1"}``: the thesis' exact L1 rows with
+    the penalties (6.5); default the real-time L2 band, :data:`OBSTACLE_BAND`). Extra
+    ``options`` go to :class:`~nmpc_gym.nmpc.OCP`.
     """
     model = Crazyflie() if model is None else model
-    opts, cons = obstacle_ocp_options(capacity, formulation, clearance, N)
+    opts, cons = obstacle_ocp_options(capacity, formulation, clearance, N,
+                                      **(constraint_options or {}))  # fmt: skip
     opts.update(options)
     return crazyflie_ocp(N=N, dt=dt, model=model, position=position, **opts), cons
 
@@ -587,8 +615,8 @@ def obstacle_stage_params(
     overflow: str = "raise",
     tighten_speed: float | None = None,
 ) -> Any:
-    """``(env, node_times) -> (N+1, n_p)``: the obstacles of an obstacle env predicted
-    over the horizon, as stage parameters of the OCP built with ``constraints``.
+    """``(env, node_times, plan=None) -> (N+1, n_p)``: the obstacles of an obstacle env
+    predicted over the horizon, as stage parameters of the OCP built with ``constraints``.
 
     Reads ``env.unwrapped.obstacles`` (:class:`~nmpc_gym.obstacles.ObstacleSet`: only
     the present ones are predicted) and predicts their centres at ``node_times`` with
@@ -597,12 +625,20 @@ def obstacle_stage_params(
     The ``stage_params`` of :class:`~nmpc_gym.wrappers.NMPCSafetyFilter`, and of any
     loop that calls ``solver.set_params``.
 
+    With more present obstacles than slots and ``overflow="nearest"`` the slots are
+    filled **per stage**: stage ``i`` constrains the ``capacity`` obstacles whose
+    clearance boundary is nearest to the vehicle's predicted position at ``t_i`` —
+    ``plan[i]`` (e.g. the solver's shifted iterate ``solver.X[:, 0:3]``) or, without a
+    plan, the current position moved on with the current inertial velocity. (Selecting
+    the obstacles nearest to the vehicle *now* for the whole horizon lets the plan run
+    into a sphere that is not among them yet: 1 collision in 50 clutter scenes.)
+
     Args:
         constraints: the :class:`~nmpc_gym.nmpc.ObstacleConstraints` of the OCP.
         predictor: ``(ObstacleSet, times) -> (T, M, 3)`` (a
             :mod:`nmpc_gym.obstacles` predictor or any callable).
         overflow: more present obstacles than slots: ``"raise"`` (``ValueError``, the
-            default) or ``"nearest"`` (keep the ``capacity`` nearest to the vehicle).
+            default) or ``"nearest"`` (per stage, see above).
         tighten_speed: if given, the bound [m/s] of the vehicle's speed: each obstacle's
             clearance is tightened for relative speeds up to ``|v_obstacle| +
             tighten_speed`` (:func:`~nmpc_gym.nmpc.constraints.tightened_clearance`,
@@ -617,26 +653,51 @@ def obstacle_stage_params(
     pred = predictor
     if pred is not None and not isinstance(pred, BallisticPredictor):
         pred = CallablePredictor(pred)
+    K = constraints.capacity
 
-    def stage_params(env: Any, node_times: Any) -> np.ndarray:
+    def stage_params(env: Any, node_times: Any, plan: Any = None) -> np.ndarray:
         base = env.unwrapped
         obs = base.obstacles
-        p = base.state[0:3]
-        if overflow == "nearest" and obs.n_active > constraints.capacity:
-            d = np.where(obs.active, np.linalg.norm(obs.centre - p, axis=1), np.inf)
-            keep = np.zeros(len(obs), bool)
-            keep[np.argsort(d)[: constraints.capacity]] = True
-            obs.active &= keep
         fn = BallisticPredictor(base.model.params.g) if pred is None else pred
         ts = np.asarray(node_times, dtype=float)
-        clearance = None
-        if tighten_speed is not None and obs.n_active:
+        M = obs.n_active
+        if M > K and overflow == "raise":
+            raise ValueError(
+                f"obstacle_stage_params: {M} obstacles present but the solver was built "
+                f"for capacity={K}; build it with a larger capacity or use overflow='nearest'"
+            )
+        C = fn(obs, ts)
+        D = np.full(M, constraints.clearance)
+        if tighten_speed is not None and M:
             v = np.linalg.norm(obs.velocity[obs.active], axis=1) + float(tighten_speed)
             dt = float(np.max(np.diff(ts))) if ts.size > 1 else 0.0
-            clearance = tightened_clearance(constraints.clearance, v, dt)
-        return constraints.stage_params(fn(obs, ts), ts.size, clearance=clearance)
+            D = tightened_clearance(constraints.clearance, v, dt)
+        D = np.broadcast_to(D, (ts.size, M))
+        if M > K:
+            P = _vehicle_path(base, ts, plan)
+            gap = np.linalg.norm(C - P[:, None, :], axis=2) - D
+            idx = np.argsort(gap, axis=1, kind="stable")[:, :K]
+            C = np.take_along_axis(C, idx[:, :, None], axis=1)
+            D = np.take_along_axis(D, idx, axis=1)
+        return constraints.stage_params(C, ts.size, clearance=D)
 
     return stage_params
+
+
+def _vehicle_path(base: Any, ts: np.ndarray, plan: Any) -> np.ndarray:
+    """Predicted vehicle positions ``(T, 3)`` at ``ts``: ``plan[:, 0:3]`` if given, else the
+    current position moved on with the current inertial velocity (``p_dot`` of the model)."""
+    x = np.asarray(base.state, dtype=float)
+    if plan is not None:
+        P = np.asarray(plan, dtype=float)
+        if P.ndim == 2 and P.shape[0] == ts.size and P.shape[1] >= 3 and np.all(np.isfinite(P)):
+            return P[:, 0:3]
+        raise ValueError(
+            f"obstacle_stage_params: plan must be finite ({ts.size}, >= 3), got shape {P.shape}"
+        )
+    model = base.model
+    pdot = np.asarray(model.f(x, model.hover()[1])).reshape(-1)[0:3]
+    return x[0:3] + (ts - ts[0])[:, None] * pdot
 
 
 def obstacle_filter(
@@ -650,6 +711,7 @@ def obstacle_filter(
     clearance: float = OBSTACLE_CLEARANCE,
     overflow: str = "nearest",
     bounds: bool = True,
+    constraint_options: dict[str, Any] | None = None,
     **options: Any,
 ) -> tuple[OCP, Any]:
     """The safety filter's OCP among the obstacles of ``env`` and its ``stage_params``.
@@ -677,13 +739,15 @@ def obstacle_filter(
         overflow: more obstacles than slots: ``"nearest"`` (default) or ``"raise"``.
         bounds: keep the envelope's soft box bounds (body rates, floor, geofence);
             ``False`` keeps its nonlinear rows (tilt, speed) and the floor as a row.
+        constraint_options: options of :func:`obstacle_constraints` (``penalty``,
+            ``band``, ``band_weight``; default: the real-time L2 band).
         **options: further :class:`~nmpc_gym.nmpc.OCP` options (``N``, weights, ...).
     """
     base = env.unwrapped
     dt, substeps, model = _env_parts(env)
     if capacity is None:
         capacity = int(getattr(base, "n_balls", getattr(base, "n_spheres", 2)) or 1)
-    cons = obstacle_constraints(capacity, formulation, clearance)
+    cons = obstacle_constraints(capacity, formulation, clearance, **(constraint_options or {}))
     preset = CrazyfliePreset()
     opts: dict[str, Any] = {}
     env_h = None

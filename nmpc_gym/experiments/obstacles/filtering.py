@@ -1,17 +1,19 @@
 """The safety filter over any policy among obstacles (beyond the thesis).
 
 :class:`~nmpc_gym.wrappers.NMPCSafetyFilter` with the obstacle OCP and the predicted
-obstacle positions of :func:`~nmpc_gym.presets.crazyflie.obstacle_filter` over two
-policies that know nothing of the obstacles:
+obstacle positions of :func:`~nmpc_gym.presets.crazyflie.obstacle_filter` (the
+real-time L2 band rows, per-stage nearest obstacles) over three policies that know
+nothing of the obstacles:
 
 * ``straight`` — flies the straight line from the start to ``p_1^d``: the saturated LQR
   baseline of ch. 5 on a pursuit point :data:`PURSUIT` m ahead along the line (a
   time-invariant policy, rolled out over the horizon in closed loop: reference mode);
 * ``random`` — random propeller speeds around a balancing LQR at the start
   (``u = u_LQR(x) + U(-RANDOM_SPREAD, RANDOM_SPREAD)`` krpm, saturated), hovering
-  while the balls are thrown at it (they aim at the start).
+  while the balls are thrown at it (they aim at the start);
+* ``hover`` — the balancing LQR at the start alone (a sitting target for the balls).
 
-Both are rolled out in closed loop over the horizon (reference mode; the random
+All are rolled out in closed loop over the horizon (reference mode; the random
 policy draws its noise in the rollout as well). The action-filter mode (the proposal
 held over the horizon) is not used: a held input makes the quadrotor's prediction
 diverge within the horizon, and the filter then reacts to a flipped prediction.
@@ -20,11 +22,14 @@ The filter OCP is the preset's (N = 20 intervals of 15 ms, 0.3 s ahead: tilt <= 
 speed, body rates, floor and the arena as soft L1 limits) with the obstacle rows, tracking
 with the weights (6.6). For each seeded episode the raw policy and the filtered one (LCL
 and squared) fly the same scene; writes ``filter.json``, ``filter.csv`` (one row per
-episode) and ``filter.png`` (closest approach per episode).
+episode: collisions, closest approach, the fraction of steps the filter modified the
+proposal, the filter's loop time per step) and ``filter.png`` (closest approach per
+episode).
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -69,6 +74,16 @@ class StraightLinePolicy:
         return self.lqr(x, 0.0)
 
 
+class HoverPolicy:
+    """Hovers at ``point`` (the balancing LQR), whatever is thrown at it."""
+
+    def __init__(self, env: Any, point: Any) -> None:
+        self.lqr = PositionLQR.for_env(env, tuple(point), max_position_error=0.05)
+
+    def act_state(self, x: Any) -> np.ndarray:
+        return self.lqr(x, 0.0)
+
+
 class RandomPolicy:
     """A balancing LQR at ``point`` plus uniform noise, saturated to the actuator range."""
 
@@ -84,14 +99,18 @@ class RandomPolicy:
 
 def _episode(env: Any, step, seed: int, steps: int) -> dict[str, Any]:
     _, info = env.reset(seed=seed)
-    dmin, solve, fb = np.inf, [], 0
+    dmin, solve, loop, fb, mod, n = np.inf, [], [], 0, 0, 0
     for _ in range(steps):
+        t0 = time.perf_counter()
         _, _, term, trunc, info = step()
+        loop.append((time.perf_counter() - t0) * 1e3)
+        n += 1
         dmin = min(dmin, info["min_obstacle_distance"])
         rep = info.get("safety_filter")
         if rep is not None:
             solve.append(rep["solve_time_us"] * 1e-3)
             fb += bool(rep["fallback"])
+            mod += bool(rep["modified"])
         if term or trunc:
             break
     s = np.array(solve)
@@ -106,6 +125,10 @@ def _episode(env: Any, step, seed: int, steps: int) -> dict[str, Any]:
         "solve_p99_ms": float(np.percentile(s, 99)) if s.size else None,
         "solve_max_ms": float(s.max()) if s.size else None,
         "fallbacks": fb,
+        "steps": n,
+        "modified_fraction": mod / n if solve else None,
+        "loop_median_ms": float(np.median(loop)),
+        "loop_p99_ms": float(np.percentile(loop, 99)),
     }
 
 
@@ -124,16 +147,20 @@ def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[s
         filters[form] = ocp, sp
     name = env_id.split("/")[1]
     bar = progress(range(episodes), f"filter {name} {policy}", disable=not opts.show_progress)
+
+    def make_policy(seed: int) -> Any:
+        if policy == "straight":
+            return StraightLinePolicy(env, goal)
+        if policy == "hover":
+            return HoverPolicy(env, START)
+        return RandomPolicy(env, START, seed)
+
     for seed in bar:
-        pol: Any = StraightLinePolicy(env, goal) if policy == "straight" else None
-        if pol is None:
-            pol = RandomPolicy(env, START, seed)
+        pol = make_policy(seed)
         raw = _episode(env, lambda p=pol: env.step(p.act_state(base.state)), seed, steps)
         rows.append({"env": name, "policy": policy, "filter": "none", **raw})
         for form, (ocp, sp) in filters.items():
-            pol = StraightLinePolicy(env, goal) if policy == "straight" else None
-            if pol is None:
-                pol = RandomPolicy(env, START, seed)
+            pol = make_policy(seed)
             f = NMPCSafetyFilter(
                 env, policy=pol, ocp=ocp, stage_params=sp, codegen=opts.codegen,
                 warm_start=WARM_START,
@@ -144,15 +171,21 @@ def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[s
     return rows
 
 
+def _mean(values: list[Any]) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
 def run(opts: Options) -> dict[str, Any]:
     episodes = opts.scenes if opts.scenes is not None else (2 if opts.quick else 100)
     rows: list[dict[str, Any]] = []
-    cases = [("nmpc_gym/CrazyflieClutter-v0", "straight"), ("nmpc_gym/CrazyflieBalls-v0", "random")]
+    cases = [
+        ("nmpc_gym/CrazyflieClutter-v0", "straight"),
+        ("nmpc_gym/CrazyflieBalls-v0", "random"),
+        ("nmpc_gym/CrazyflieBalls-v0", "hover"),
+    ]
     for env_id, policy in cases:
-        # the clutter's QPs (six spheres, N = 20) take up to ~1 s with the engine of the
-        # time: a fifth of the episodes there
-        n = max(2, episodes // 5) if "Clutter" in env_id else episodes
-        rows += _case(opts, env_id, policy, n)
+        rows += _case(opts, env_id, policy, episodes)
     summary = []
     for key in sorted({(r["env"], r["policy"], r["filter"]) for r in rows}):
         rs = [r for r in rows if (r["env"], r["policy"], r["filter"]) == key]
@@ -169,6 +202,9 @@ def run(opts: Options) -> dict[str, Any]:
             "solve_p99_ms_median": float(np.median(p99)) if p99 else None,
             "solve_max_ms": max((r["solve_max_ms"] for r in rs if r["solve_max_ms"]), default=None),
             "fallbacks": int(sum(r["fallbacks"] for r in rs)),
+            "modified_fraction": _mean([r["modified_fraction"] for r in rs]),
+            "loop_median_ms": float(np.median([r["loop_median_ms"] for r in rs])),
+            "loop_p99_ms_median": float(np.median([r["loop_p99_ms"] for r in rs])),
         })  # fmt: skip
     fig, axes = new_figure(1, len(cases), figsize=(4.3 * len(cases), 3.4), squeeze=False)
     colors = {"none": "0.4", "lcl": "tab:orange", "squared": "tab:blue"}
@@ -192,14 +228,17 @@ def run(opts: Options) -> dict[str, Any]:
             "episode_time": EPISODE, "environment": environment_info()}  # fmt: skip
     write_json(opts.out / "filter.json", data)
     write_rows(opts.out / "filter.csv", rows)
-    print(f"{'env':>18} {'policy':>9} {'filter':>8} {'coll':>5} {'crash':>5} {'viol':>5} "
-          f"{'dmin':>7} {'p99[ms]':>8} {'max[ms]':>8} {'fb':>4}")  # fmt: skip
+    print(f"{'env':>18} {'policy':>9} {'filter':>8} {'eps':>4} {'coll':>5} {'crash':>5} "
+          f"{'viol':>5} {'dmin':>7} {'mod':>5} {'loop':>6} {'p99[ms]':>8} {'max[ms]':>8} "
+          f"{'fb':>4}")  # fmt: skip
     for s in summary:
         dm = "-" if s["min_distance_min"] is None else f"{s['min_distance_min']:.3f}"
         p99 = "-" if s["solve_p99_ms_median"] is None else f"{s['solve_p99_ms_median']:.2f}"
         mx = "-" if s["solve_max_ms"] is None else f"{s['solve_max_ms']:.1f}"
-        print(f"{s['env']:>18} {s['policy']:>9} {s['filter']:>8} {s['collisions']:>5} "
-              f"{s['other_crashes']:>5} {s['violations']:>5} {dm:>7} {p99:>8} {mx:>8} "
+        mf = "-" if s["modified_fraction"] is None else f"{s['modified_fraction']:.2f}"
+        print(f"{s['env']:>18} {s['policy']:>9} {s['filter']:>8} {s['episodes']:>4} "
+              f"{s['collisions']:>5} {s['other_crashes']:>5} {s['violations']:>5} {dm:>7} "
+              f"{mf:>5} {s['loop_median_ms']:6.2f} {p99:>8} {mx:>8} "
               f"{s['fallbacks']:>4}")  # fmt: skip
     print(f"wrote {png}")
     return data

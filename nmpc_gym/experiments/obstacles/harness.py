@@ -19,6 +19,7 @@ import numpy as np
 
 from nmpc_gym.presets.crazyflie import (
     OBSTACLE_CLEARANCE,
+    OBSTACLE_RICCATI_ITERS,
     PositionNMPC,
     obstacle_ocp_options,
     obstacle_stage_params,
@@ -58,6 +59,14 @@ class Planner:
         overflow: see :func:`~nmpc_gym.presets.crazyflie.obstacle_stage_params`.
         tighten_speed: vehicle speed bound [m/s] for the ``d_C`` tightening of 6.3.2
             (``None``: the thesis' node-only constraint).
+        constraint_options: options of
+            :func:`~nmpc_gym.presets.crazyflie.obstacle_constraints` (``penalty="l1"``:
+            the thesis' exact L1 rows; default the real-time L2 band).
+        solver_options: :class:`~nmpc_gym.nmpc.RTISolver` options (default
+            ``riccati_iters = OBSTACLE_RICCATI_ITERS``).
+
+    With more obstacles than slots, each stage constrains the ones nearest to the
+    shifted plan at that stage (:func:`~nmpc_gym.presets.crazyflie.obstacle_stage_params`).
     """
 
     def __init__(
@@ -71,25 +80,40 @@ class Planner:
         codegen: bool = True,
         overflow: str = "nearest",
         tighten_speed: float | None = None,
+        constraint_options: dict[str, Any] | None = None,
+        solver_options: dict[str, Any] | None = None,
     ) -> None:
         base = env.unwrapped
-        opts, self.constraints = obstacle_ocp_options(capacity, formulation, clearance, N)
+        opts, self.constraints = obstacle_ocp_options(
+            capacity, formulation, clearance, N, **(constraint_options or {})
+        )
         self.formulation = formulation
         self.clearance = float(clearance)
         self.nmpc = PositionNMPC.for_env(
             env, reference, N=N, steps=int(base.substeps), codegen=codegen, **opts
         )
+        solver_options = {"riccati_iters": OBSTACLE_RICCATI_ITERS, **(solver_options or {})}
+        from nmpc_gym.nmpc import RTISolver
+
+        # the same OCP with the obstacle preset's solver options (e.g. time_budget_us)
+        self.nmpc.solver = RTISolver(self.nmpc.ocp, codegen=codegen, **solver_options)
         self.node_times = self.nmpc.dt * np.arange(N + 1)
+        self._planned = False
         self.stage_params = obstacle_stage_params(
             self.constraints, overflow=overflow, tighten_speed=tighten_speed
         )
 
     def reset(self) -> None:
         self.nmpc.reset()
+        self._planned = False
 
     def __call__(self, env: Any) -> np.ndarray:
         base = env.unwrapped
-        self.nmpc.solver.set_params(self.stage_params(env, self.node_times))
+        solver = self.nmpc.solver
+        # per-stage nearest obstacles along the shifted plan (from the 2nd sample on)
+        plan = solver.X[:, 0:3] if self._planned else None
+        solver.set_params(self.stage_params(env, self.node_times, plan))
+        self._planned = True
         return self.nmpc(base.state, base.time)
 
 

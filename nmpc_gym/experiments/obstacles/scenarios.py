@@ -65,6 +65,10 @@ def _scenario_runs(
     # sec. 6.3.2: LCL with d_C tightened by the largest incursion per interval
     planners["lcl_tight"] = Planner(env, ref, "lcl", capacity=capacity, codegen=opts.codegen,
                                     tighten_speed=TIGHTEN_SPEED)  # fmt: skip
+    # the thesis' exact L1 rows (6.3a, 6.3e-f) with the penalties (6.5), both formulations
+    for f in FORMULATIONS:
+        planners[f"{f}_l1"] = Planner(env, ref, f, capacity=capacity, codegen=opts.codegen,
+                                      constraint_options={"penalty": "l1"})  # fmt: skip
     runs: list[Run] = []
     rows: list[dict[str, Any]] = []
     scenes_data = []
@@ -146,14 +150,15 @@ def summarize(rows: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any
     return out
 
 
-def _paired(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """LCL vs squared on the same scenes (positive: the squared form keeps further away)."""
+def _paired(rows: list[dict[str, Any]], suffix: str = "") -> dict[str, Any]:
+    """LCL vs squared on the same scenes (positive: the squared form keeps further away);
+    ``suffix="_l1"`` compares the thesis' exact-L1 planners."""
     res = {}
     for goal in sorted({r["goal"] for r in rows}):
         by = {
-            (r["formulation"], r["seed"]): r
+            (r["formulation"].removesuffix(suffix), r["seed"]): r
             for r in rows
-            if r["goal"] == goal and r["formulation"] in ("lcl", "squared")
+            if r["goal"] == goal and r["formulation"] in ("lcl" + suffix, "squared" + suffix)
         }
         seeds = sorted({s for (_, s) in by})
         dd = [
@@ -351,6 +356,7 @@ def _run(opts: Options, name: str, env_id: str, goals: list[str], capacity: int)
     all_runs = [r for g in results.values() for r in g["runs"]]
     summary = summarize(rows, all_runs)
     paired = _paired(rows)
+    paired_l1 = _paired(rows, "_l1")
     figs = [
         _trajectory_figure(opts, name, results, static=name == "clutter"),
         _distance_figure(opts, name, results),
@@ -364,6 +370,7 @@ def _run(opts: Options, name: str, env_id: str, goals: list[str], capacity: int)
         "flight_time": FLIGHT_TIME,
         "summary": summary,
         "lcl_vs_squared": paired,
+        "lcl_vs_squared_l1": paired_l1,
         "runs": rows,
         "figures": [p.name for p in figs],
         "environment": environment_info(),
@@ -372,10 +379,15 @@ def _run(opts: Options, name: str, env_id: str, goals: list[str], capacity: int)
     write_json(opts.out / f"{name}_scenes.json", {"env_id": env_id, "goals": scene_data})
     write_rows(opts.out / f"{name}.csv", rows)
     _print_table(summary)
-    for goal, p in paired.items():
-        print(f"{goal}: squared - LCL: closest distance {p['min_distance_squared_minus_lcl_mean']}"
-              f" m (mean), path {p['path_squared_minus_lcl_mean']:.4f} m, LCL shorter in "
-              f"{100 * p['path_lcl_shorter_fraction']:.0f} % of the scenes")  # fmt: skip
+    for tag, pr in (("L2 band", paired), ("exact L1", paired_l1)):
+        for goal, p in pr.items():
+            dd = p["min_distance_squared_minus_lcl_mean"]
+            dt = p["time_to_goal_squared_minus_lcl_mean"]
+            print(f"{goal} ({tag}): squared - LCL: closest distance "
+                  f"{'-' if dd is None else f'{dd:.2e}'} m (mean), path "
+                  f"{p['path_squared_minus_lcl_mean']:.4f} m, time to goal "
+                  f"{'-' if dt is None else f'{dt:.3f}'} s; LCL shorter in "
+                  f"{100 * p['path_lcl_shorter_fraction']:.0f} % of the scenes")  # fmt: skip
     for p in figs:
         print(f"wrote {p}")
     return data
