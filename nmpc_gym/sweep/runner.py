@@ -255,7 +255,7 @@ def _summaries(cells: Sequence[Cell], rows: Sequence[dict[str, Any]]) -> list[di
     for (exp, name), rs in groups.items():
         ok = sorted((r for r in rs if r["status"] == "ok"), key=lambda r: r["seed"])
         metrics = {k: v for r in ok for k, v in r.items() if k not in _FIXED}
-        clean = [{k: r.get(k) for k in metrics} for r in ok]
+        clean = [{"seed": r["seed"], **{k: r.get(k) for k in metrics}} for r in ok]
         s = summarize(get_experiment(exp), clean)
         out.append({
             "experiment": exp,
