@@ -29,6 +29,12 @@ def _swingup(args: argparse.Namespace, rest: list[str]) -> int:
     return int(swingup_main(rest) or 0)
 
 
+def _recovery(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.recovery import main as recovery_main
+
+    return int(recovery_main(rest) or 0)
+
+
 def _bench(args: argparse.Namespace, rest: list[str]) -> int:
     import importlib
 
@@ -67,6 +73,13 @@ def main(argv: list[str] | None = None) -> int:
         "swingup", help="thesis ch. 4: Pendubot swing-up, DDPG + NMPC filter + LQR", add_help=False
     )
     p.set_defaults(func=_swingup, forward=True)
+
+    p = sub.add_parser(
+        "recovery",
+        help="Pendubot recovery from random resets: uptime vs the time-optimal limit U*",
+        add_help=False,
+    )
+    p.set_defaults(func=_recovery, forward=True)
 
     p = sub.add_parser(
         "train", help="train a policy (see `nmpc-gym train ddpg --help`)", add_help=False
