@@ -60,6 +60,12 @@ def _obstacles(args: argparse.Namespace, rest: list[str]) -> int:
     return run(args)
 
 
+def _mixed_initiative(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.mixed_initiative import run
+
+    return run(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``nmpc-gym`` console script."""
     parser = argparse.ArgumentParser(prog="nmpc-gym", description=__doc__)
@@ -105,6 +111,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("obstacles", help=obstacles.HELP)
     obstacles.add_arguments(p)
     p.set_defaults(func=_obstacles)
+
+    from nmpc_gym.experiments import mixed_initiative  # import-light as well
+
+    p = sub.add_parser("mixed-initiative", help=mixed_initiative.HELP)
+    mixed_initiative.add_arguments(p)
+    p.set_defaults(func=_mixed_initiative)
 
     from nmpc_gym.benchmarks import BENCHMARKS
 

@@ -312,7 +312,7 @@ def test_arena_scene_is_the_documented_one_and_collision_free() -> None:
     assert gap.min() == pytest.approx(0.25, abs=1e-6)
     assert np.all(np.abs(ref[:, :2]) < arena[:2, 1] - 1.0) and np.all(ref[:, 2] > 0.5)
     speed = np.linalg.norm(np.diff(ref, axis=0), axis=1) / dt
-    assert speed[0] < 0.01 and speed.max() == pytest.approx(0.76, abs=0.01)
+    assert speed[0] < 0.01 and speed.max() == pytest.approx(0.475, abs=0.01)
 
 
 def test_arena_env_collision_detected_between_samples() -> None:
@@ -381,3 +381,51 @@ def test_simulated_pilot_seeded_and_skill_levels() -> None:
     assert all(a < b for a, b in zip(PILOTS["novice"].Q1, PILOTS["experienced"].Q1, strict=True))
     with pytest.raises(ValueError, match="skill"):
         SimulatedPilot(ref, "expert", dt=0.015)
+
+
+# ----------------------------------------------------------------------------- experiment
+def test_experiment_novice_quick(tmp_path) -> None:
+    import json
+
+    from nmpc_gym.experiments.mixed_initiative import run_experiment
+
+    data = run_experiment("novice", tmp_path, quick=True, show_progress=False, runs=1)
+    s = data["summary"]
+    assert s["runs"] == 1 and s["steps"] == 200 and s["collisions"] == 0
+    assert s["rotor_speed_violation"] == 0.0 and s["torque_violation"] == 0.0
+    assert 0.0 < s["mean_lambda"] < 1.0 and s["max_distance"] < 0.175
+    for f in (
+        "novice.json",
+        "novice.csv",
+        "fig7_6_inputs_novice.png",
+        "fig7_8_rotor_speeds_novice.png",
+    ):
+        assert (tmp_path / f).stat().st_size > 0
+    json.loads((tmp_path / "novice.json").read_text())  # strict JSON
+    with pytest.raises(ValueError, match="runs"):
+        run_experiment("novice", tmp_path, quick=True, runs=0)
+
+
+@pytest.mark.slow
+def test_experiment_all_quick(tmp_path) -> None:
+    from nmpc_gym.cli import main
+
+    assert (
+        main(["mixed-initiative", "all", "--quick", "--out", str(tmp_path), "--no-progress"]) == 0
+    )
+    for f in ("fig7_5_trajectories.png", "fig7_7_distance_lambda.png", "fig7_9_solve_time_nb.png",
+              "table.json", "table.md", "nb-sweep.csv"):  # fmt: skip
+        assert (tmp_path / f).stat().st_size > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("pilot", ["novice", "experienced"])
+def test_closed_loop_stays_in_ball(pilot) -> None:
+    from nmpc_gym.experiments.mixed_initiative.harness import make_env, run_episode
+
+    env = make_env()
+    run = run_episode(env, pilot, seed=7)
+    m = run.metrics
+    assert m["completed"] and not m["collision"]
+    assert m["max_distance"] < 0.175 + 0.02  # r plus the soft constraint's slack
+    assert m["rotor_speed_violation"] == 0.0 and m["torque_violation"] == 0.0

@@ -6,10 +6,11 @@ obstacles or the helix; ours are in ``nmpc_gym/envs/data/mikrokopter_arena.json`
 (made by :func:`build_arena_scene`, checked by a test):
 
 * arena ``|x|, |y| <= 2.5 m``, ``0 <= z <= 3 m``;
-* helix about the vertical axis through ``(0, 0)``: radius 1.2 m, from 0.6 m to 2.0 m
-  in 1.5 turns, 10 s per turn (0.75 m/s along the curve); it starts at rest: the angular
-  rate ramps up with a smoothstep over the first 2 s; 16 s in all, sampled every 15 ms
-  (the env's period);
+* helix about the vertical axis through ``(0, 0)``: radius 1.2 m, from 0.6 m to 1.8 m
+  in 1.25 turns, 16 s per turn (0.47 m/s along the curve); it starts at rest: the angular
+  rate ramps up with a smoothstep over the first 2 s; 21 s in all, sampled every 15 ms
+  (the env's period). (A 10 s turn, 0.75 m/s, made the MI NMPC lag ~8 cm behind: the
+  extra outputs (7.11) pull ``v_b`` to the zero reference (7.12), "no aerobatics");
 * eight static spheres of radius 0.25 m hugging the helix, four inside it and four
   outside, at the helix' height: each one's surface is 0.6 m from the reference, so the
   vehicle sphere (0.35 m: the 0.23 m arm plus a 10-inch propeller's radius) collides
@@ -60,9 +61,9 @@ def build_arena_scene(
     dt: float = 0.015,
     radius: float = 1.2,
     z0: float = 0.6,
-    z1: float = 2.0,
-    turns: float = 1.5,
-    period: float = 10.0,
+    z1: float = 1.8,
+    turns: float = 1.25,
+    period: float = 16.0,
     t_ramp: float = 2.0,
     start_angle: float = -math.pi / 2,
     sphere_radius: float = 0.25,
@@ -164,7 +165,7 @@ class MikroKopterArenaEnv(MikroKopterEnv):
     As ``MikroKopterEnv``, plus ``info["crash"] == "collision"``: the vehicle sphere
     (``vehicle_radius``, 0.35 m) touches a sphere, tested on the closest approach of the
     straight segment between two samples (not only at the samples). Truncated at the
-    reference's end (``max_episode_steps`` at registration: 1067 steps, 16 s).
+    reference's end (``max_episode_steps`` at registration: 1400 steps, 21 s).
 
     ## Arguments
     ``scene`` (a path to a scene file, default the packaged one), ``vehicle_radius``

@@ -88,8 +88,15 @@ class MixedInitiativeParams:
         Q_nu: diagonal of ``Q_nu = Q_nu_N`` (``phi, theta, Omega_1..4``).
         Q_e: diagonal of ``Q_e = Q_e_N`` (``psi, v_b, omega``).
         R: diagonal of ``R`` (torques).
-        ball_l1, ball_l2: L1 / L2 penalties of the ball's slack (not in the thesis).
+        ball_l1, ball_l2: L1 / L2 penalties of the ball's slack (not in the thesis; both 0:
+            no ball rows). L2 only by default: an exact-L1 side sits at the kink, which the
+            engine leaves to the dense QP (10-400 ms at N = 50 here, measured), while a
+            violated L2 side stays in its Riccati active-set path.
         omega_min: lower rotor-speed bound [kHz] (Table 7.1: 0).
+        rotor_margin: the rotor-speed bounds are tightened by this [kHz] and made soft
+            (L2 weight ``rotor_l2``; Table 7.1 has them hard, see :func:`_rotor_bounds`):
+            the plant stays inside the true bounds (measured in the experiment).
+        rotor_l2: L2 penalty of the rotor-speed slack [1/kHz^2].
     """
 
     r: float = 0.175
@@ -106,10 +113,10 @@ class MixedInitiativeParams:
     Q_e: tuple[float, ...] = (10.0, 3.0, 3.0, 3.0, 3.0, 3.0, 10.0)
     R: tuple[float, ...] = (70.0,) * 4
     ball_l1: float = 0.0
-    ball_l2: float = 1e5
+    ball_l2: float = 1e3
     omega_min: float = 0.0
-    rotor_margin: float = 1e-3
-    rotor_l2: float = 1e7
+    rotor_margin: float = 2e-3
+    rotor_l2: float = 1e4
 
     def __post_init__(self) -> None:
         self.blending()  # validates r, n_b, mu1, mu2, theta2, zeta, lambda0
@@ -261,7 +268,9 @@ class MIStep:
         d_res: largest residual (7.5) of the previous prediction [m] (``nan`` at start).
         status: the RTI status (``"deadline"``: the solve exceeded the period).
         fallback: the previous solution's stage-1 input was applied (sec. 7.5.4).
-        time_us: wall time of the RTI [us].
+        time_us: wall time of the RTI [us] (what the deadline rule sees).
+        cpu_us: CPU time of this thread during the RTI [us] (excludes the time the OS gave
+            to other processes: the cost of the solve on a loaded machine).
         result: the engine's :class:`~nmpc_gym.nmpc.RTIResult`.
     """
 
@@ -273,6 +282,7 @@ class MIStep:
     status: str
     fallback: bool
     time_us: float
+    cpu_us: float
     result: RTIResult = field(repr=False)
 
 
@@ -374,9 +384,10 @@ class MixedInitiative:
         P[:, 1:4] = ref
         P[:, 4:10] = nu  # ZOH (Assumption 3)
         self.solver.set_params(P)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         res = self.solver.step(np.asarray(x, dtype=np.float64))
         t_us = (time.perf_counter() - t0) * 1e6
+        cpu_us = (time.thread_time() - c0) * 1e6
         if not res.fallback and np.all(np.isfinite(res.x)):
             # eta_{i|k} and eta^r_{i|k}, i = 0..N: read by (7.5) at the next step
             self._prev_eta, self._prev_ref = res.x[:, 0:3].copy(), ref
@@ -384,7 +395,7 @@ class MixedInitiative:
         self.last = MIStep(
             u=res.u0.copy(), lam=float(self.lam), nu_ref=nu.copy(), nu_cmd=nu_cmd.copy(),
             d_res=d_res, status=str(res.status), fallback=bool(res.fallback),
-            time_us=float(res.time_total or t_us), result=res,
+            time_us=float(res.time_total or t_us), cpu_us=cpu_us, result=res,
         )  # fmt: skip
         return self.last
 
@@ -423,13 +434,13 @@ class PilotWeights:
 #: weights (well damped, precise) and little noise.
 PILOTS: dict[str, PilotWeights] = {
     "novice": PilotWeights(
-        Q1=(4.0, 4.0, 20.0), Q2=(0.01, 0.01, 1.0), Q3=(0.01, 0.01, 1.0),
-        Q4=(1e-3, 1e-3, 1.0), Q5=1.0, R1=1.0, terminal=1.0,
-        noise_std=0.06, noise_tau=0.4, thrust_noise_std=0.0015,
+        Q1=(10.0, 10.0, 40.0), Q2=(0.1, 0.1, 1.0), Q3=(0.05, 0.05, 1.0),
+        Q4=(0.05, 0.05, 1.0), Q5=10.0, R1=1e-3, terminal=1.0,
+        noise_std=0.035, noise_tau=0.5, thrust_noise_std=8e-4,
     ),
     "experienced": PilotWeights(
         Q1=(200.0, 200.0, 400.0), Q2=(1.0, 1.0, 10.0), Q3=(20.0, 20.0, 20.0),
-        Q4=(1.0, 1.0, 10.0), Q5=1.0, R1=1.0, terminal=5.0,
+        Q4=(1.0, 1.0, 10.0), Q5=10.0, R1=1e-3, terminal=5.0,
         noise_std=0.004, noise_tau=0.3, thrust_noise_std=1e-4,
     ),
 }  # fmt: skip
@@ -440,7 +451,9 @@ def pilot_ocp(model: MikroKopter, weights: PilotWeights, dt: float) -> OCP:
     u)`` with the diagonal weights of ``weights``, the MI's constraints (7.2b)-(7.2e).
 
     ``yref`` of stage ``i`` is ``(eta^r_i, 0, 0, 0, Omega_hov 1_4, 0)`` (set per step);
-    ``u^T R_1 u`` as printed (a small ``R_1`` keeps the torque near hover anyway).
+    ``u^T R_1 u`` as printed: ``R_1`` must be small against ``Q_5`` (rotor speeds in kHz,
+    torques in N m), or the emulator plans to lower the hover torque and its thrust
+    command sags (with ``R_1 = Q_5 = 1`` the planned rotor speed fell from 0.066 to 0.052 kHz).
     """
     w = weights
     mi = MixedInitiativeParams()  # the same rotor-speed bounds (the interface's limits)
