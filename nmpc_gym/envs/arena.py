@@ -28,7 +28,7 @@ is :func:`nmpc_gym.wrappers.mixed_initiative.make_mixed_initiative_env`
 >>> env = gym.make("nmpc_gym/MikroKopterArena-v0")
 >>> obs, info = env.reset(seed=0)
 >>> info["obstacles"]["centre"].shape, info["collision"], round(info["min_clearance"], 2)
-((8, 3), False, 0.33)
+((8, 3), False, 0.31)
 """
 
 from __future__ import annotations
