@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from nmpc_gym.obstacles import BallisticPredictor
 from nmpc_gym.presets.crazyflie import (
     OBSTACLE_CLEARANCE,
     OBSTACLE_RICCATI_ITERS,
@@ -64,6 +65,9 @@ class Planner:
             the thesis' exact L1 rows; default the real-time L2 band).
         solver_options: :class:`~nmpc_gym.nmpc.RTISolver` options (default
             ``riccati_iters = OBSTACLE_RICCATI_ITERS``).
+        predictor: obstacle predictor (default: ballistic with the model's gravity,
+            exact for the env's balls); e.g. ``BallisticPredictor(0.0)`` predicts
+            constant velocity (a coarse prediction, corrected every sample).
 
     With more obstacles than slots, each stage constrains the ones nearest to the
     shifted plan at that stage (:func:`~nmpc_gym.presets.crazyflie.obstacle_stage_params`).
@@ -82,6 +86,7 @@ class Planner:
         tighten_speed: float | None = None,
         constraint_options: dict[str, Any] | None = None,
         solver_options: dict[str, Any] | None = None,
+        predictor: Any = None,
     ) -> None:
         base = env.unwrapped
         opts, self.constraints = obstacle_ocp_options(
@@ -100,7 +105,7 @@ class Planner:
         self.node_times = self.nmpc.dt * np.arange(N + 1)
         self._planned = False
         self.stage_params = obstacle_stage_params(
-            self.constraints, overflow=overflow, tighten_speed=tighten_speed
+            self.constraints, predictor, overflow=overflow, tighten_speed=tighten_speed
         )
 
     def reset(self) -> None:
@@ -110,7 +115,7 @@ class Planner:
     def __call__(self, env: Any) -> np.ndarray:
         base = env.unwrapped
         solver = self.nmpc.solver
-        # per-stage nearest obstacles along the shifted plan (from the 2nd sample on)
+        # per-stage nearest obstacles along the plan (from the 2nd sample on)
         plan = solver.X[:, 0:3] if self._planned else None
         solver.set_params(self.stage_params(env, self.node_times, plan))
         self._planned = True
@@ -134,6 +139,9 @@ class Run:
     fallback: np.ndarray
     max_slack: np.ndarray
     qp_iter: np.ndarray = field(default_factory=lambda: np.zeros(0, int))
+    # (T, M) closest distance of each RTI's *planned* trajectory to each obstacle's
+    # predicted path (inf: absent), the generated trajectories of Figs. 6.4-6.5
+    plan_distance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     crash: str = ""
     goal: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -145,14 +153,23 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
     planner.reset()
     base = env.unwrapped
     xs, us, ds, cs, sd, st, fb, sl, qi = [info["state"]], [], [], [], [], [], [], [], []
+    pdist = []
+    predict = BallisticPredictor(base.model.params.g)
     ds.append(info["obstacle_distance"])
     cs.append(info["obstacles"]["centre"])
     crash = info["crash"]
     for _ in range(steps):
         if crash:
             break
+        obs = base.obstacles
         u = planner(env)
         res = planner.nmpc.last
+        pd = np.full(len(obs), np.inf)
+        if obs.n_active:
+            C = predict(obs, planner.node_times)  # (T, M_active, 3), the env's truth
+            gap = np.linalg.norm(C - res.x[:, None, 0:3], axis=2).min(axis=0)
+            pd[obs.active] = gap
+        pdist.append(pd)
         _, _, _, trunc, info = env.step(u)
         xs.append(info["state"])
         us.append(info["applied_action"])
@@ -170,7 +187,9 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
     return Run(
         label, int(seed), base.scene, base.dt * np.arange(n), np.array(xs), np.array(us),
         np.array(ds), np.array(sd), np.array(cs), np.array(st), np.array(fb, bool),
-        np.array(sl), np.array(qi, int), crash, np.asarray(goal, float),
+        np.array(sl), np.array(qi, int),
+        np.array(pdist) if pdist else np.zeros((0, len(base.obstacles))),
+        crash, np.asarray(goal, float),
     )  # fmt: skip
 
 
@@ -216,4 +235,25 @@ def run_metrics(run: Run, clearance: float) -> dict[str, Any]:
         "solve_max_ms": float(s.max()) if s.size else None,
         "fallbacks": int(run.fallback.sum()),
         "max_slack": float(run.max_slack.max(initial=0.0)),
+        "first_plan_distance": _first_plan_distance(run),
     }
+
+
+def _first_plan_distance(run: Run) -> float | None:
+    """The smallest distance the *first* plan after an obstacle appears keeps from it [m]
+    (minimum over the obstacles that appear during the run; ``None``: none appears).
+
+    The first RTI that sees a new obstacle linearises at a plan made without it —
+    possibly straight through it — the situation of Proposition 1 where (6.2) is more
+    conservative than (6.1); later RTIs linearise near the clearance boundary, where the
+    two half-spaces coincide.
+    """
+    D = run.plan_distance
+    if D.size == 0:
+        return None
+    vals = []
+    for j in range(D.shape[1]):
+        seen = np.nonzero(np.isfinite(D[:, j]))[0]
+        if seen.size:
+            vals.append(float(D[seen[0], j]))
+    return min(vals) if vals else None

@@ -145,9 +145,15 @@ def summarize(rows: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any
                 solve_p99_ms=float(np.percentile(s, 99)),
                 solve_max_ms=float(s.max()),
                 fallbacks=int(sum(r["fallbacks"] for r in rs)),
+                first_plan_distance_median=_median(r["first_plan_distance"] for r in rs),
             )
         out.append(row)
     return out
+
+
+def _median(values: Any) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
 
 
 def _paired(rows: list[dict[str, Any]], suffix: str = "") -> dict[str, Any]:
@@ -174,7 +180,18 @@ def _paired(rows: list[dict[str, Any]], suffix: str = "") -> dict[str, Any]:
             if by["squared", s]["time_to_goal"] is not None
             and by["lcl", s]["time_to_goal"] is not None
         ]
+        dfp = [
+            by["squared", s]["first_plan_distance"] - by["lcl", s]["first_plan_distance"]
+            for s in seeds
+            if by["squared", s].get("first_plan_distance") is not None
+            and by["lcl", s].get("first_plan_distance") is not None
+        ]
         res[goal] = {
+            "first_plan_distance_squared_minus_lcl_mean": float(np.mean(dfp)) if dfp else None,
+            "first_plan_distance_squared_minus_lcl_median": float(np.median(dfp)) if dfp else None,
+            "first_plan_squared_further_fraction": float(np.mean(np.array(dfp) > 1e-4))
+            if dfp
+            else None,
             "min_distance_squared_minus_lcl_mean": float(np.mean(dd)) if dd else None,
             "min_distance_squared_minus_lcl_max": float(np.max(dd)) if dd else None,
             "path_squared_minus_lcl_mean": float(np.mean(dp)),
@@ -190,9 +207,10 @@ def _print_table(summary: list[dict[str, Any]]) -> None:
         ("min_distance_min", "dmin[m]", "{:.4f}"), ("violation_max", "viol[m]", "{:.2g}"),
         ("violation_between_max", "viol_btw", "{:.2g}"),
         ("path_length_mean", "path[m]", "{:.3f}"), ("time_to_goal_mean", "t_goal[s]", "{:.2f}"),
-        ("final_error_mean", "err[m]", "{:.3f}"), ("solve_mean_ms", "mean[ms]", "{:.2f}"),
+        ("final_error_mean", "err[m]", "{:.3f}"), ("solve_median_ms", "med[ms]", "{:.2f}"),
+        ("solve_mean_ms", "mean[ms]", "{:.2f}"),
         ("solve_p99_ms", "p99[ms]", "{:.2f}"), ("solve_max_ms", "max[ms]", "{:.1f}"),
-        ("fallbacks", "fb", "{}"),
+        ("fallbacks", "fb", "{}"), ("first_plan_distance_median", "plan1[m]", "{:.4f}"),
     ]  # fmt: skip
     print("  ".join(f"{h:>9}" for _, h, _ in cols))
     for r in summary:
@@ -383,7 +401,11 @@ def _run(opts: Options, name: str, env_id: str, goals: list[str], capacity: int)
         for goal, p in pr.items():
             dd = p["min_distance_squared_minus_lcl_mean"]
             dt = p["time_to_goal_squared_minus_lcl_mean"]
-            print(f"{goal} ({tag}): squared - LCL: closest distance "
+            fp = p["first_plan_distance_squared_minus_lcl_mean"]
+            print(f"{goal} ({tag}): squared - LCL: first plan after an obstacle appears "
+                  f"{'-' if fp is None else f'{fp:+.4f}'} m (mean; squared further in "
+                  f"{100 * (p['first_plan_squared_further_fraction'] or 0):.0f} %), "
+                  "closest distance "
                   f"{'-' if dd is None else f'{dd:.2e}'} m (mean), path "
                   f"{p['path_squared_minus_lcl_mean']:.4f} m, time to goal "
                   f"{'-' if dt is None else f'{dt:.3f}'} s; LCL shorter in "
