@@ -88,13 +88,13 @@ def test_hold_reference_equals_manual_rollout():
     f.reset(seed=2)
     x0 = f.unwrapped.state
     f.step([0.3])
-    F = f.model.discretize(float(f.ocp.dt[0]), f.ocp.steps)
     x = x0
     X, U = f.core.reference
     np.testing.assert_allclose(U, 0.3, atol=0)
     for k in range(f.ocp.N + 1):
         np.testing.assert_allclose(X[k], x, atol=1e-12)
-        x = np.array(F(x, 0.3)).ravel()
+        if k < f.ocp.N:  # the action filter's grid is non-uniform
+            x = np.array(f.model.discretize(float(f.ocp.dt[k]), f.ocp.steps)(x, 0.3)).ravel()
 
 
 class LinearStatePolicy:
@@ -395,10 +395,12 @@ def test_default_shooting_interval_is_the_envs_period(dt, substeps):
     f = NMPCSafetyFilter(env, policy=LinearStatePolicy(), codegen=False)
     np.testing.assert_allclose(f.ocp.dt, dt)
     assert f.ocp.steps == substeps and f.ocp.N == 10 and f.warm_start == "reference"
-    # action filter: the smallest multiple of the period >= 10 ms, the plant's own step
+    # action filter: a first interval of one period (a node on the next sample), then
+    # the smallest multiple of the period >= 10 ms, the plant's own step
     a = NMPCSafetyFilter(env, codegen=False)
     k = max(1, round(0.01 / dt))
-    np.testing.assert_allclose(a.ocp.dt, k * dt)
+    np.testing.assert_allclose(a.ocp.dt[0], dt)
+    np.testing.assert_allclose(a.ocp.dt[1:], k * dt)
     assert a.ocp.steps == k * substeps and a.warm_start == "auto"
     # the OCP's ERK4 map is the env's step map
     x = env.unwrapped.model.down_down + 0.1
@@ -570,3 +572,16 @@ def test_episode_report_summarises_the_episode():
     json.dumps(rep, allow_nan=False)  # strict JSON
     f.reset(seed=1)
     assert f.episode_report()["steps"] == 0
+
+
+def test_action_filter_holds_the_velocity_limit_at_every_sample():
+    """Issue 10.1 at reduced size (the full run: ``nmpc-gym bench filter``): proposals
+    far beyond the actuator, pushing the velocity out; measured at every 2 ms sample
+    (not only at the OCP's nodes), the excess stays within 0.05 rad/s, with no input
+    violation and no fallback."""
+    from nmpc_gym.benchmarks.filter import run_pendubot
+
+    # the old uniform 10 ms grid: 0.069 rad/s between its nodes
+    r = run_pendubot("adversary", 1e3, 1, episodes=1, steps=1000)
+    assert r["input_violations"] == 0 and r["fallbacks"] == 0
+    assert r["max_excess"] <= 0.05, r

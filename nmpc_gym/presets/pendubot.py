@@ -145,17 +145,26 @@ class PendubotPreset(Preset):
 
     def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
         """Reference mode: OCP (4.1) as in the thesis. Action mode (any proposal): the same
-        weights with a look-ahead of at least :data:`ACTION_LOOKAHEAD` (``ACTION_N``
-        intervals of the smallest multiple of the period >= 10 ms, each integrated with
-        the plant's step), the exact L1 penalty ``rho = 1e4`` and the shifted warm start:
-        a 20 ms look-ahead cannot see the momentum of a bang-bang proposal coming (see
-        ``nmpc-gym bench filter``)."""
+        weights with a look-ahead of about :data:`ACTION_LOOKAHEAD` on a non-uniform grid —
+        the first interval is the loop's period, the other ``ACTION_N - 1`` the smallest
+        multiple of the period >= :data:`ACTION_INTERVAL` — each integrated with the
+        plant's step, the exact L1 penalty ``rho = 1e4`` and the ``"auto"`` warm start.
+
+        Why (``nmpc-gym bench filter``): a 20 ms look-ahead cannot see the momentum of a
+        bang-bang proposal coming (recursive feasibility needs ~0.3 s), and with 10 ms
+        intervals only, the velocity limit holds at the nodes but not at the next sample
+        the loop measures (2 ms later: 0.07 rad/s beyond the limit); a first interval of
+        one period puts a node on exactly that sample (0.013 rad/s worst case).
+        """
         if mode != "action":
             return {}
         k = max(1, math.ceil(ACTION_INTERVAL / period - 1e-9))
+        dt: float | np.ndarray = k * period
+        if k > 1:
+            dt = np.r_[period, np.full(ACTION_N - 1, k * period)]
         return {
             "N": ACTION_N,
-            "dt": k * period,
+            "dt": dt,
             "slack": "l1",
             "rho": 1e4,
             "warm_start": "auto",

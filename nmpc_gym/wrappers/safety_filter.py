@@ -156,6 +156,11 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         if ocp is None:
             if dt is None and steps is None:
                 dt = settings.pop("dt", None)
+                n = ocp_options.get("N")
+                if np.ndim(dt) and isinstance(n, int | np.integer) and 1 <= n != len(dt):
+                    # a preset's non-uniform grid for another N: keep its first interval,
+                    # repeat its last
+                    dt = np.r_[dt[:1], np.full(int(n) - 1, dt[-1])]
             settings.pop("dt", None)
             # the input bounds the plant accepts: the model's, within the env's declared
             # (float32) action space, so an applied bound is never "saturated" by the env
