@@ -58,6 +58,7 @@ __all__ = [
     "plot_record",
     "run_episode",
     "run_variant",
+    "write_video",
 ]
 
 #: The thesis' sampling time [s]: plant, LQR and NMPC period (the default of ``--dt``).
@@ -92,14 +93,15 @@ DEFAULT_VARIANTS = ("policy", "thesis-l2", "thesis-l1", "long-l2")
 DEFAULT_POLICY = "pendubot-ddpg-unshaped"
 
 
-def make_env(dt: float = DT, t_max: float = T_MAX) -> gym.Env:
+def make_env(dt: float = DT, t_max: float = T_MAX, **kwargs: Any) -> gym.Env:
     """The experiment's plant: ``nmpc_gym/Pendubot-v0`` at period ``dt`` [s] with one ERK4
     step per period, limited to ``t_max`` seconds. Every other period of the experiment
-    (LQR, filter OCP, swing-up test) is read from this env."""
+    (LQR, filter OCP, swing-up test) is read from this env. ``kwargs`` go to ``gym.make``
+    (e.g. ``render_mode`` for the video)."""
     import nmpc_gym  # noqa: F401  (registers the envs)
 
     n = round(t_max / dt)
-    return gym.make("nmpc_gym/Pendubot-v0", dt=dt, substeps=1, max_episode_steps=n + 1)
+    return gym.make("nmpc_gym/Pendubot-v0", dt=dt, substeps=1, max_episode_steps=n + 1, **kwargs)
 
 
 class _SwingUpController(SwitchingController):
@@ -426,6 +428,41 @@ def plot_record(rec: dict[str, Any], path: str | Path, title: str, model: Any) -
     return save_figure(fig, path)
 
 
+def write_video(run: VariantRun, seed: int, path: str | Path, dt: float, t_max: float) -> Path:
+    """The video of ``run``'s recorded episode (seed ``seed``): the Pendubot's frames next to
+    the joint velocities against the model's limits and the torque the plant received
+    against the policy's proposal (the filter's modification) and the input bounds."""
+    from nmpc_gym.experiments.video import Line, Panel, episode_video, replay
+
+    rec, model = run.record, run.model
+    env = make_env(dt, t_max, render_mode="rgb_array")
+    frames, _ = replay(env, seed, rec["u"], rec["x"])
+    env.close()
+    t, x = rec["t"], rec["x"]
+    u = np.vstack([rec["u"], rec["u"][-1:]])[:, 0]  # held over [t_k, t_k+1): pad the end
+    proposed = np.vstack([rec["proposed"], rec["proposed"][-1:]])[:, 0]
+    names = [n.split(" ")[0] for n in model.state_names]
+    lim = model.state_limits
+    vel = Panel(
+        f"joint velocity {model.state_names[lim.idx[0]].split(' ', 1)[1]}",
+        [Line(names[i], x[:, i], f"C{j}") for j, i in enumerate(lim.idx)],
+        [
+            (v, f"{names[i]} limit")
+            for i, lo, hi in zip(lim.idx, lim.lb, lim.ub, strict=True)
+            for v in (lo, hi)
+        ],
+    )
+    uname, uunit = model.input_names[0].split(" ", 1)
+    torque = Panel(
+        f"torque {uunit}",
+        [Line(f"{uname} applied", u, "C3", width=2.0)]
+        + ([Line(f"{uname} proposed (policy)", proposed, "0.3", ":")] if run.ocp else []),
+        [(float(model.u_max[0]), "input bound"), (float(model.u_min[0]), "")],
+    )
+    title = f"Pendubot swing-up, seed {seed}: {run.label}"
+    return episode_video(frames, t, [vel, torque], path, dt, title=title)
+
+
 def plot_overlay(runs: Sequence[Any], path: str | Path, seed: int) -> Path:
     """The safety-filter picture: every variant on one seed, velocities against the model's
     limits and the torque the plant received, with the filter's proposal (the policy's
@@ -520,6 +557,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument(
         "--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C"
     )
+    p.add_argument(
+        "--video", nargs="?", const="mp4", choices=("mp4", "gif"), default=None,
+        help="also write OUT/swingup_<variant>.mp4 (or .gif) of one episode per variant: the "
+        "Pendubot, the velocities against the limits and applied vs proposed torque "
+        "(the episode is re-run after the experiment; no number changes)",
+    )  # fmt: skip
+    p.add_argument(
+        "--video-seed", type=int, default=None, help="the episode of --video (default: --seed)"
+    )
     args = p.parse_args(argv)
 
     out = output_dir(args.out)
@@ -558,6 +604,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         title = f"Pendubot swing-up, seed {seeds[0]}: {r.label}"
         pngs.append(plot_record(r.record, out / f"swingup_{r.name}.png", title, r.model))
     print(f"wrote {out / 'metrics.json'}, {out / 'episodes.csv'}, " + ", ".join(map(str, pngs)))
+    if args.video:
+        seed = args.seed if args.video_seed is None else args.video_seed
+        videos = []
+        for name in progress(args.variants, "videos"):
+            run = run_variant(name, [seed], policy=args.policy, t_max=args.t_max, dt=args.dt,
+                              codegen=not args.no_codegen, record_first=True)  # fmt: skip
+            path = out / f"swingup_{name}.{args.video}"
+            videos.append(write_video(run, seed, path, args.dt, args.t_max))
+        print("wrote " + ", ".join(map(str, videos)))
     return 0
 
 

@@ -94,6 +94,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="control period of the env [s] (default: the env's QuadrotorEnv.DEFAULT_DT, the "
         "thesis' 15 ms); controllers, predictor and references follow it",
     )
+    p.add_argument(
+        "--video", nargs="?", const="mp4", choices=("mp4", "gif"), default=None,
+        help="also write OUT/crazyflie_{nmpc-clamped,lqr}.mp4 (or .gif): the full step flown by "
+        "the NMPC and the saturated LQR, rotor speeds against their bounds (flown again after "
+        "the experiment; no number changes)",
+    )  # fmt: skip
 
 
 def run_experiment(
@@ -136,4 +142,12 @@ def run(args: argparse.Namespace) -> int:
         show_progress=not args.no_progress,
         dt=args.dt,
     )
+    if getattr(args, "video", None):
+        from nmpc_gym.experiments.common import output_dir
+        from nmpc_gym.experiments.crazyflie.harness import Options
+        from nmpc_gym.experiments.crazyflie.video import run_videos
+
+        opts = Options(output_dir(args.out), args.quick, not args.no_codegen,
+                       not args.no_progress, args.dt)  # fmt: skip
+        run_videos(opts, args.video)
     return 0

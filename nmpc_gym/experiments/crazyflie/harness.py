@@ -115,6 +115,7 @@ def make_env(
     jitter: float = 0.0,
     seed: int = 0,
     plant_mass_factor: float = 1.0,
+    **env_kwargs: Any,
 ) -> CommunicationDelay:
     """``nmpc_gym/Crazyflie-v0`` behind a communication delay, for ``duration`` seconds.
 
@@ -129,12 +130,15 @@ def make_env(
         seed: jitter seed.
         plant_mass_factor: the simulated plant's mass relative to the model's
             (model-plant mismatch; ``env.unwrapped.model`` stays nominal).
+        env_kwargs: further ``gym.make`` arguments (e.g. ``render_mode`` for a video).
     """
     kw: dict[str, Any] = {} if dt is None else {"dt": float(dt)}
     if plant_mass_factor != 1.0:
         nominal = CrazyflieParams()  # the env's model: default parameters
         kw["plant_params"] = replace(nominal, m=nominal.m * float(plant_mass_factor))
-    made = gym.make(ENV_ID, reference=reference, start=tuple(start), init_noise=0.0, **kw)
+    made = gym.make(
+        ENV_ID, reference=reference, start=tuple(start), init_noise=0.0, **kw, **env_kwargs
+    )
     steps = round(duration / made.unwrapped.dt) + 1  # the episode lasts `duration`
     env = gym.wrappers.TimeLimit(made.env, max_episode_steps=steps)  # replaces the registered one
     return CommunicationDelay.from_rtt(env, rtt_periods, unit="periods", jitter=jitter, seed=seed)
