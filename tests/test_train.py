@@ -234,6 +234,10 @@ def test_train_ddpg_tiny_run_writes_everything(tmp_path):
     rows = list(csv.DictReader(open(out / "evaluations.csv")))
     assert [int(r["step"]) for r in rows] == [100, 200]
     assert "lqr_success_rate" in rows[0]
+    # the curve's wall time runs since the start (not the evaluation's own duration)
+    wt = [float(r["wall_time"]) for r in rows]
+    assert wt[1] > wt[0] >= float(rows[0]["eval_wall_time"]) > 0
+    assert {"upright_fraction", "closeness", "lqr_upright_fraction"} <= rows[0].keys()
     card = json.loads((out / "policy.json").read_text())
     assert (
         card["steps"] == 200 and card["seed"] == 0 and card["env_kwargs"] == {"limit_penalty": 0.5}
@@ -343,7 +347,8 @@ def test_cli_has_one_flag_per_config_field_and_round_trips():
             init_from="runs/a/best_model.zip", select_min_success=0.9, upright_bonus=1.0,
             bonus_width=0.2, note="it's a \"note\" with 100% of the quotes", select_on="both",
             lqr_assist=True, prefill_steps=5, critic_warmup=6, policy_delay=2, bc_weight=0.5,
-            fresh_optimizers=True,
+            fresh_optimizers=True, params='{"m2": 0.1}', switch_entry=[0.2, 0.2, 2.0, 2.0],
+            switch_exit=[0.4, 0.4, 4.0, 4.0],
         ),
         DDPGConfig(eval_lqr=False),
     ]  # fmt: skip
@@ -366,14 +371,15 @@ def test_cli_has_one_flag_per_config_field_and_round_trips():
 
 
 @pytest.mark.parametrize(
-    "name", ["pendubot-ddpg", "pendubot-ddpg-unshaped", "pendubot-ddpg-filtered"]
+    "name",
+    ["pendubot-ddpg", "pendubot-ddpg-unshaped", "pendubot-ddpg-filtered", "pendubot-ddpg-global"],
 )
 def test_shipped_card_is_portable_and_its_command_parses(name):
     from nmpc_gym.policies import policy_card
 
     card = policy_card(name)
     assert _absolute_paths(card) == []
-    assert card["command"].startswith("python -m nmpc_gym.train ddpg ")
+    assert card["command"].startswith(("python -m nmpc_gym.train ddpg ", "nmpc-gym train ddpg "))
     cfg = dataclasses.asdict(_reparse(card["command"]))
     reselected = {"select_on", "select_min_success"} if "reselection" in card else set()
     for k, v in card["hyperparameters"].items():
@@ -602,3 +608,82 @@ def test_prefill_critic_warmup_and_anchor(tmp_path):
         DDPGConfig(bc_weight=-1)
     with pytest.raises(ValueError):
         DDPGConfig(policy_delay=0)
+
+
+# ---------------------------------------------------------------- issue 11: configuration
+def test_selection_tie_break_without_success_is_not_the_laziest():
+    from nmpc_gym.train.selection import combine_progress
+
+    lazy, active = _ev(0.0, 0.0, ret=-900.0), _ev(0.0, 12.0, ret=-300.0)
+    # before: the smaller violation won, i.e. the checkpoint that never moves
+    assert selection_key(lazy, 0.95, (0.0, 0.007)) < selection_key(active, 0.95, (0.05, 0.3))
+    # same progress: the larger return, then the smaller violation
+    assert selection_key(lazy, 0.95, (0.1, 0.3)) < selection_key(active, 0.95, (0.1, 0.3))
+    # any success still beats any progress; the rule with success is unchanged
+    assert selection_key(_ev(0.05, 30.0), 0.95) > selection_key(active, 0.95, (0.9, 0.9))
+    assert selection_key(_ev(0.5, 1.0), 0.95) > selection_key(_ev(0.5, 2.0), 0.95)
+    assert combine_progress((0.2, 0.5), (0.4, 0.3), "both") == (0.2, 0.3)
+    assert combine_progress((0.2, 0.5), (0.4, 0.3), "lqr") == (0.4, 0.3)
+    assert combine_progress((0.2, 0.5), None, "alone") == (0.2, 0.5)
+
+
+def test_progress_meter_measures_upright_time():
+    from nmpc_gym.train.selection import ProgressMeter
+
+    env = ProgressMeter(gym.make("nmpc_gym/Pendubot-v0"))
+    env.reset(options={"state": [0.0, 0.0, 0.0, 0.0]})
+    for _ in range(3):  # the first steps at up-up stay within 0.1 rad
+        env.step(np.zeros(1, dtype=np.float32))
+    env.reset(seed=0)  # down-down, zero torque: stays down
+    for _ in range(3):
+        env.step(np.zeros(1, dtype=np.float32))
+    assert env.n == 6 and env.upright_fraction == pytest.approx(0.5)
+    down = np.exp(-0.5 * np.pi**2)
+    assert env.closeness == pytest.approx((3 * 1.0 + 3 * down) / 6, abs=0.01)
+
+
+def test_params_option_file_and_json(tmp_path):
+    f = tmp_path / "robot.json"
+    f.write_text('{"m2": 0.15, "u_max": 4.0}')
+    cfg = DDPGConfig(params=str(f), env_kwargs={"dt": 0.02, "params": {"m1": 0.3, "m2": 0.1}})
+    assert cfg.env_kwargs == {"dt": 0.02, "params": {"m1": 0.3, "m2": 0.15, "u_max": 4.0}}
+    argv = config_to_argv(cfg)
+    assert config_from_args(build_parser().parse_args(["ddpg", *argv])) == cfg
+    cfg = config_from_args(build_parser().parse_args(["ddpg", "--params", '{"b1": 0.01}']))
+    assert cfg.env_kwargs == {"params": {"b1": 0.01}}
+    env = make_train_env(cfg.env_id, cfg.env_kwargs)
+    assert env.unwrapped.model.params.b1 == 0.01
+    for bad in ("[1, 2]", "{not json", str(tmp_path / "missing.json")):
+        with pytest.raises(ValueError, match="params"):
+            DDPGConfig(params=bad)
+        with pytest.raises(SystemExit):
+            config_from_args(build_parser().parse_args(["ddpg", "--params", bad]))
+
+
+def test_switch_box_from_the_configuration():
+    from nmpc_gym.policies import SwitchingController
+    from nmpc_gym.presets import preset_for
+    from nmpc_gym.train.selection import with_lqr_switch
+    from nmpc_gym.wrappers.shaping import LQRAssist, preset_switch
+
+    env = make_train_env("nmpc_gym/Pendubot-v0", lqr_assist=True, switch_entry=[0.3, 0.3, 3.0, 3.0])
+    assist = env.env
+    assert isinstance(assist, LQRAssist)
+    np.testing.assert_allclose(assist.switch.entry, [0.3, 0.3, 3.0, 3.0])
+    np.testing.assert_allclose(assist.switch.exit, [0.9, 0.9, 9.0, 9.0])  # preset's ratio 3
+    x0 = np.array([0.25, -0.2, 2.0, 0.0])  # outside the default box, inside this one
+    env.reset(options={"state": x0})
+    *_, info = env.step(np.ones(1, dtype=np.float32))
+    assert info["lqr_active"]
+    sc = with_lqr_switch(lambda o: np.zeros(1), env, [0.3, 0.3, 3.0, 3.0], [0.5, 0.5, 5.0, 5.0])
+    assert isinstance(sc, SwitchingController)
+    default = preset_switch(preset_for(env.unwrapped.model))
+    np.testing.assert_allclose(default.entry, [0.1, 0.1, 1.0, 1.0])
+    with pytest.raises(ValueError, match="entry"):
+        make_train_env("nmpc_gym/Pendubot-v0", lqr_assist=True, switch_entry=[0.3, 0.3])
+    with pytest.raises(ValueError):
+        DDPGConfig(switch_entry=[0.3, 0.3, 3.0, 3.0], switch_exit=[0.1, 0.1, 1.0, 1.0])
+    with pytest.raises(ValueError):
+        DDPGConfig(switch_exit=[0.3, 0.3, 3.0, 3.0])
+    with pytest.raises(ValueError):
+        DDPGConfig(switch_entry=[0.0, 0.3, 3.0, 3.0])

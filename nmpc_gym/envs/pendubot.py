@@ -8,13 +8,45 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from nmpc_gym._validate import as_finite_float
+from nmpc_gym._validate import as_finite_float, as_vector
 from nmpc_gym.envs.base import ModelEnv
 from nmpc_gym.models.pendubot import Pendubot, PendubotObservation, PendubotParams
 
-__all__ = ["PendubotEnv"]
+__all__ = ["RESET_DISTRIBUTIONS", "REWARDS", "PendubotEnv", "velocity_scale_of"]
 
 _cos = math.cos
+
+#: Reward forms of :class:`PendubotEnv` (``reward=``).
+REWARDS = ("default", "normalized")
+#: Initial-state distributions of :class:`PendubotEnv` (``reset_distribution=``).
+RESET_DISTRIBUTIONS = ("down", "uniform")
+#: Default penalty weights of the ``"normalized"`` reward on ``(dq / v_scale)^2`` and
+#: ``(u / u_max)^2``: on the thesis robot (``v_scale`` = (13.9, 17.2) rad/s) 0.2 is about the
+#: default reward's 1e-3 rad^-2 s^2 on joint 1 (1e-3 * 13.9^2 = 0.19).
+NORMALIZED_WEIGHTS = {"velocity_penalty": 0.2, "torque_penalty": 1e-2}
+
+
+def velocity_scale_of(params: PendubotParams) -> tuple[float, float]:
+    """Velocity scale ``(v1, v2)`` [rad/s] of a Pendubot, from the energy of the swing-up.
+
+    ``v_i`` is the joint speed whose kinetic energy alone lifts what that joint moves from
+    hanging to upright: ``v1 = sqrt(2 dV / M11(q2 = 0))`` with ``dV = V(up-up) - V(down-down)
+    = 2 g (m1 a1 + m2 (l1 + a2))`` (the potential of eq. (3.5)) and ``M11(0)`` of eq. (3.3)
+    (both links turning as one rigid body about the shoulder); ``v2 = sqrt(2 dV2 / M22)``
+    with ``dV2 = 2 g m2 a2`` (link 2 alone about the elbow). Thesis Table 3.1:
+    ``(13.9, 17.2)`` rad/s. Depends on masses, lengths and inertias only, not on the motor
+    or friction: a swing-up reaches velocities of this order on any Pendubot, so penalties
+    on ``(dq / v)^2`` weigh the same motion the same on every robot.
+    """
+    p = params
+    dv = 2.0 * p.g * (p.m1 * p.a1 + p.m2 * (p.l1 + p.a2))
+    m11 = p.m1 * p.a1**2 + p.m2 * (p.l1 + p.a2) ** 2 + p.J1 + p.J2 + p.Jm
+    dv2 = 2.0 * p.g * p.m2 * p.a2
+    m22 = p.m2 * p.a2**2 + p.J2
+    v1 = math.sqrt(2.0 * dv / m11)
+    if dv2 <= 0 or m22 <= 0:  # link 2 centred on the elbow (a2 = 0): link 1's scale
+        return (v1, v1)
+    return (v1, math.sqrt(2.0 * dv2 / m22))
 
 
 class PendubotEnv(ModelEnv):
@@ -50,9 +82,24 @@ class PendubotEnv(ModelEnv):
     ``limit_penalty > 0``, a penalty on exceeding the chapter-4 velocity limits
     (used to train references that respect them).
 
+    ``reward="normalized"`` scales the velocity penalty with the robot: ``w_dq ((dq1 /
+    v1)^2 + (dq2 / v2)^2)`` with the velocity scale ``(v1, v2)`` of
+    :func:`velocity_scale_of` (the joint speed whose kinetic energy alone lifts the links
+    from down-down to up-up; thesis robot: (13.9, 17.2) rad/s), the torque penalty is on
+    ``u / u_max`` in both forms. The default weights of the normalized form
+    (``w_dq = 0.2``, ``w_u = 0.01``) equal the default reward's on the thesis robot
+    (``1e-3 * 13.9^2 = 0.19``), so a thesis policy fine-tunes under it unchanged; for a new
+    robot from scratch ``velocity_penalty=1`` is advisable: spinning at ``v`` averages
+    the height 0, 2 above hanging, and costs ``w_dq (v / v1)^2``, so with ``w_dq = 1`` no
+    spin faster than ``sqrt(2) v1`` pays against hanging still (with 0.2: ``3.2 v1``;
+    the local optimum DDPG found with a 6 N m motor). The default reward is unchanged.
+
     ## Starting State
     Down-down ``(-pi, 0, 0, 0)`` plus ``U(-init_noise, init_noise)`` on every
-    component, drawn from ``np_random``; or ``reset(options={"state": x})``
+    component, drawn from ``np_random`` (``reset_distribution="down"``, the default);
+    ``reset_distribution="uniform"``: both angles ``U(-pi, pi)`` and both velocities
+    ``U(-init_velocity, init_velocity)`` (default ``dq_max``: the whole operating range),
+    for policies that must get up from anywhere; or ``reset(options={"state": x})``
     (validated: shape ``(4,)``, finite, inside ``model.state_range``: angles within
     1e6 rad, velocities within 500 rad/s). Other option keys raise ``ValueError``.
 
@@ -74,6 +121,13 @@ class PendubotEnv(ModelEnv):
     * ``velocity_penalty``, ``torque_penalty``, ``limit_penalty``: reward weights
       (each in ``[0, 1e6]``);
     * ``init_noise``: half-width of the initial-state noise (``[0, 10]``);
+    * ``reward``: ``"default"`` or ``"normalized"`` (see Rewards); ``velocity_penalty`` /
+      ``torque_penalty`` default to that form's weights;
+    * ``velocity_scale``: ``(v1, v2)`` [rad/s] of the normalized reward (default
+      :func:`velocity_scale_of` of ``params``);
+    * ``reset_distribution``: ``"down"`` or ``"uniform"`` (see Starting State);
+    * ``init_velocity``: velocity half-widths [rad/s] of the uniform starts (``[0, 500]``,
+      default ``dq_max``);
     * ``params``: :class:`PendubotParams` of the nominal model, or a plain mapping of its
       fields (JSON-friendly);
     * ``plant_params``, ``randomize``, ``obs_noise_std``: model-plant mismatch and
@@ -110,10 +164,14 @@ class PendubotEnv(ModelEnv):
         substeps: int = 10,
         u_max: float | None = None,
         dq_max: tuple[float, float] | None = None,
-        velocity_penalty: float = 1e-3,
-        torque_penalty: float = 1e-2,
+        velocity_penalty: float | None = None,
+        torque_penalty: float | None = None,
         limit_penalty: float = 0.0,
         init_noise: float = 0.05,
+        reward: str = "default",
+        velocity_scale: tuple[float, float] | None = None,
+        reset_distribution: str = "down",
+        init_velocity: tuple[float, float] | None = None,
         params: PendubotParams | dict[str, Any] | None = None,
         plant_params: PendubotParams | dict[str, Any] | None = None,
         randomize: dict[str, float] | None = None,
@@ -121,6 +179,22 @@ class PendubotEnv(ModelEnv):
         render_mode: str | None = None,
         normalize_actions: bool = False,
     ) -> None:
+        if reward not in REWARDS:
+            raise ValueError(f"PendubotEnv: reward must be one of {REWARDS}, got {reward!r}")
+        if reset_distribution not in RESET_DISTRIBUTIONS:
+            raise ValueError(
+                f"PendubotEnv: reset_distribution must be one of {RESET_DISTRIBUTIONS}, "
+                f"got {reset_distribution!r}"
+            )
+        defaults = (
+            NORMALIZED_WEIGHTS
+            if reward == "normalized"
+            else {"velocity_penalty": 1e-3, "torque_penalty": 1e-2}
+        )
+        velocity_penalty = (
+            defaults["velocity_penalty"] if velocity_penalty is None else velocity_penalty
+        )
+        torque_penalty = defaults["torque_penalty"] if torque_penalty is None else torque_penalty
         weights = {
             name: as_finite_float(name, w, 0.0, self.MAX_WEIGHT, where="PendubotEnv")
             for name, w in (
@@ -147,6 +221,32 @@ class PendubotEnv(ModelEnv):
         self.torque_penalty = weights["torque_penalty"]
         self.limit_penalty = weights["limit_penalty"]
         self.init_noise = init_noise
+        self.reward_form = reward
+        self.reset_distribution = reset_distribution
+        #: ``(v1, v2)`` [rad/s] of the ``"normalized"`` reward (:func:`velocity_scale_of`)
+        self.velocity_scale = (
+            velocity_scale_of(params)
+            if velocity_scale is None
+            else tuple(
+                float(v)
+                for v in as_vector(
+                    "velocity_scale", velocity_scale, 2, 1e-6, 1e6, where="PendubotEnv"
+                )
+            )
+        )
+        #: velocity half-widths [rad/s] of the ``"uniform"`` reset (default ``dq_max``)
+        self.init_velocity = (
+            tuple(float(v) for v in params.dq_max)
+            if init_velocity is None
+            else tuple(
+                float(v)
+                for v in as_vector(
+                    "init_velocity", init_velocity, 2, 0.0, 500.0, where="PendubotEnv"
+                )
+            )
+        )
+        self._w_v1 = self.velocity_penalty / self.velocity_scale[0] ** 2
+        self._w_v2 = self.velocity_penalty / self.velocity_scale[1] ** 2
         self._u_max = float(params.u_max)
         self._dq_max_1, self._dq_max_2 = params.dq_max
         um = float(params.u_max)
@@ -163,6 +263,10 @@ class PendubotEnv(ModelEnv):
         return np.array(self.model.params.dq_max)
 
     def sample_initial_state(self, options: dict[str, Any]) -> np.ndarray:
+        if self.reset_distribution == "uniform":
+            q = self.np_random.uniform(-np.pi, np.pi, size=2)
+            v = np.asarray(self.init_velocity)
+            return np.concatenate([q, self.np_random.uniform(-v, v)])
         noise = self.np_random.uniform(-self.init_noise, self.init_noise, size=4)
         return self.model.down_down + noise
 
@@ -175,7 +279,10 @@ class PendubotEnv(ModelEnv):
     ) -> tuple[float, bool]:
         q1, q2, dq1, dq2 = x.tolist()
         r = _cos(q1) + _cos(q1 + q2)
-        r -= self.velocity_penalty * (dq1 * dq1 + dq2 * dq2)
+        if self.reward_form == "normalized":
+            r -= self._w_v1 * dq1 * dq1 + self._w_v2 * dq2 * dq2
+        else:
+            r -= self.velocity_penalty * (dq1 * dq1 + dq2 * dq2)
         un = float(u[0]) / self._u_max
         r -= self.torque_penalty * un * un
         if self.limit_penalty > 0:

@@ -24,7 +24,8 @@ from nmpc_gym.evaluation import SwingUpEvaluation
 from nmpc_gym.train.selection import (
     LQR_COLUMNS,
     combine_evaluations,
-    evaluate_checkpoint,
+    combine_progress,
+    evaluate_checkpoint_progress,
     selection_key,
 )
 
@@ -65,10 +66,13 @@ class SwingUpEvalCallback(EventCallback):
         min_success: success threshold of the selection rule.
         best_model_save_path: directory of ``best_model.zip`` (``None``: not saved).
         log_path: directory of ``evaluations.csv`` (``None``: not written).
-        t_start: ``time.perf_counter()`` at the start of the run (``wall_time`` column).
+        t_start: ``time.perf_counter()`` at the start of the run (``wall_time`` column: the
+            time since then; ``eval_wall_time``: the evaluation's duration).
         callback_on_new_best: called when a new best checkpoint is found.
         callback_after_eval: called after every evaluation.
         verbose: verbosity.
+        switch_entry, switch_exit: the LQR switch's boxes of the ``lqr`` evaluation
+            (default: the preset's).
 
     Attributes:
         rows: the training curve (one dict per evaluation).
@@ -91,6 +95,8 @@ class SwingUpEvalCallback(EventCallback):
         callback_on_new_best: BaseCallback | None = None,
         callback_after_eval: BaseCallback | None = None,
         verbose: int = 0,
+        switch_entry: Any = None,
+        switch_exit: Any = None,
     ) -> None:
         super().__init__(callback_after_eval, verbose=verbose)
         self.callback_on_new_best = callback_on_new_best
@@ -108,7 +114,10 @@ class SwingUpEvalCallback(EventCallback):
         )
         self.log_path = None if log_path is None else Path(log_path)
         self.t_start = time.perf_counter() if t_start is None else t_start
+        self.switch_entry = switch_entry
+        self.switch_exit = switch_exit
         self.rows: list[dict[str, Any]] = []
+        self._best_key: tuple[float, ...] | None = None
         self.best: SwingUpEvaluation | None = None
         self.best_step: int | None = None
         self.last: SwingUpEvaluation | None = None
@@ -133,18 +142,33 @@ class SwingUpEvalCallback(EventCallback):
         """Evaluate the current policy, record the row, save it if it is the best so far;
         returns whether training continues (the child callbacks' answer)."""
         n = self.num_timesteps
-        alone, lqr = evaluate_checkpoint(
-            self.model, self.eval_env, self.n_eval_episodes, self.eval_seed, self.with_lqr
+        alone, lqr, p_alone, p_lqr = evaluate_checkpoint_progress(
+            self.model,
+            self.eval_env,
+            self.n_eval_episodes,
+            self.eval_seed,
+            self.with_lqr,
+            self.switch_entry,
+            self.switch_exit,
         )
-        row = {"step": n, "wall_time": time.perf_counter() - self.t_start, **alone.summary()}
+        elapsed = time.perf_counter() - self.t_start
+        summary = alone.summary()
+        # ``wall_time``: since the start of the run (the summary's own ``wall_time``, the
+        # evaluation's duration, overwrote it before), ``eval_wall_time``: the evaluation's
+        row = {"step": n, "wall_time": elapsed, **summary}
+        row["wall_time"], row["eval_wall_time"] = elapsed, summary["wall_time"]
+        row["upright_fraction"], row["closeness"] = p_alone
         if lqr is not None:
             row.update({f"lqr_{k}": v for k, v in lqr.summary().items() if k in LQR_COLUMNS})
+            assert p_lqr is not None
+            row["lqr_upright_fraction"], row["lqr_closeness"] = p_lqr
         ev = combine_evaluations(alone, lqr, self.select_on)
         self.rows.append(row)
         self.last = ev
         go_on = True
-        key = selection_key(ev, self.min_success)
-        if self.best is None or key > selection_key(self.best, self.min_success):
+        key = selection_key(ev, self.min_success, combine_progress(p_alone, p_lqr, self.select_on))
+        if self._best_key is None or key > self._best_key:
+            self._best_key = key
             self.best, self.best_step = ev, n
             if self.best_model_save_path is not None:
                 self.model.save(self.best_model_save_path / "best_model.zip")

@@ -19,6 +19,7 @@ import sys
 import typing
 from collections.abc import Sequence
 from dataclasses import MISSING, Field, fields
+from pathlib import Path
 from typing import Any
 
 from nmpc_gym.train.config import SELECT_ON, DDPGConfig, field_help
@@ -73,7 +74,8 @@ def _argument(annotation: Any, default: Any) -> dict[str, Any]:
         return {"action": argparse.BooleanOptionalAction, "default": default}
     if origin is list:
         (item,) = typing.get_args(annotation)
-        return {"type": item, "nargs": "+", "default": list(default), "metavar": "N"}
+        dflt = None if default is None else list(default)
+        return {"type": item, "nargs": "+", "default": dflt, "metavar": "N"}
     if origin is dict or annotation is dict:
         return {"type": _json_object, "default": dict(default), "metavar": "JSON"}
     if annotation in (int, float, str):
@@ -110,7 +112,10 @@ def config_from_args(args: argparse.Namespace, command: str | None = None) -> DD
             env_kwargs[name] = getattr(args, name)
     kw["env_kwargs"] = env_kwargs
     kw["net"] = list(kw["net"])
-    return DDPGConfig(**kw, command=command)
+    try:
+        return DDPGConfig(**kw, command=command)
+    except (TypeError, ValueError) as exc:  # a bad --params file / JSON: the message, no trace
+        raise SystemExit(f"nmpc-gym train ddpg: {exc}") from exc
 
 
 def config_to_argv(config: DDPGConfig) -> list[str]:
@@ -160,6 +165,21 @@ def build_parser(prog: str = "python -m nmpc_gym.train") -> argparse.ArgumentPar
     rp.add_argument("--out", default=None, help="output directory (default: RUN/selected_<rule>)")
     rp.add_argument("--final-episodes", type=int, default=50)
     rp.add_argument("--final-seed", type=int, default=20_000)
+    hp = sub.add_parser(
+        "hold",
+        help="up-and-held figures of a run or shipped policy from its seeded starts",
+        description="nmpc_gym.train.hold.hold_report: success, up at t_up and held, "
+        "up at the end, uptime; alone and with the LQR switch.",
+    )
+    hp.add_argument("source", help="run directory or shipped policy name")
+    hp.add_argument("--episodes", type=int, default=100)
+    hp.add_argument("--seed", type=int, default=30_000)
+    hp.add_argument("--t-up", type=float, default=5.0, help="start [s] of the 2 s hold window")
+    hp.add_argument(
+        "--env-kwargs", type=_json_object, default={}, help="merged over the card's (JSON)"
+    )
+    hp.add_argument("--card", action="store_true", help="record in the run's policy.json")
+    hp.add_argument("--json", default=None, help="also write the figures to this file")
     pp = sub.add_parser("plot", help="plot a run's evaluations.csv (needs matplotlib)")
     pp.add_argument("run", help="run directory or evaluations.csv")
     pp.add_argument("--out", default=None, help="PNG path (default: RUN/curve.png)")
@@ -229,6 +249,25 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m nmpc_gym.trai
         from nmpc_gym.train.ship import ship_policy
 
         print(f"shipped {ship_policy(args.run, args.name, args.data_dir)}")
+        return 0
+    if args.algo == "hold":
+        import torch
+
+        from nmpc_gym.train.hold import hold_report
+
+        torch.set_num_threads(1)
+        res = hold_report(
+            args.source, args.episodes, args.seed, args.t_up, args.env_kwargs, args.card
+        )
+        for mode in ("alone", "with_lqr"):
+            f = res[mode]
+            print(
+                f"{mode:>8}: success {f['success_rate']:.2f}, up at {res['t_up']:g} s and held "
+                f"{res['hold']:g} s {f['up_at']:.2f}, up at the end {f['up_at_end']:.2f}, "
+                f"uptime {f['uptime']:.2f} ({f['n_episodes']} episodes)"
+            )
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
         return 0
     if args.algo == "plot":
         from nmpc_gym.train.plot import plot_curve

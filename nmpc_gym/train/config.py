@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SELECT_ON", "DDPGConfig", "field_help"]
+__all__ = ["SELECT_ON", "DDPGConfig", "field_help", "load_params"]
 
 #: Which evaluation selects the best checkpoint.
 SELECT_ON = ("alone", "lqr", "both")
@@ -115,6 +115,15 @@ class DDPGConfig:
             :class:`~nmpc_gym.train.algorithms.AnchoredDDPG`; 0: SB3's plain DDPG update.
         fresh_optimizers: with ``init_from``, start new Adam optimizers instead of the
             moment estimates stored in the zip (they belong to the old run's gradients).
+        params: robot parameter overrides, a JSON object or the path of a JSON file
+            (e.g. ``{"m2": 0.15, "u_max": 4.0, "b1": 0.01}``), merged over
+            ``env_kwargs["params"]`` (the env builds its model with them, e.g.
+            ``Pendubot.make_params``; the card records the merged ``env_kwargs``).
+        switch_entry: half-widths of the LQR switch's entry box, one per state component
+            (default: the robot preset's); used by ``lqr_assist`` and the ``lqr``
+            evaluations.
+        switch_exit: half-widths of its exit box (default: the preset's exit box scaled
+            like ``switch_entry``).
     """
 
     env_id: str = field(default="nmpc_gym/Pendubot-v0", metadata={"aliases": ("--env",)})
@@ -155,6 +164,9 @@ class DDPGConfig:
     policy_delay: int = 1
     bc_weight: float = 0.0
     fresh_optimizers: bool = False
+    params: str | None = None
+    switch_entry: list[float] | None = None
+    switch_exit: list[float] | None = None
 
     def __post_init__(self) -> None:
         if self.steps < 1:
@@ -190,7 +202,63 @@ class DDPGConfig:
                 f"DDPGConfig.env_kwargs must be a dict, got {type(self.env_kwargs).__name__}"
             )
         self.env_kwargs = _json_ready(self.env_kwargs, "env_kwargs")
+        if self.params is not None:
+            over = load_params(self.params)
+            base = self.env_kwargs.get("params") or {}
+            if not isinstance(base, dict):
+                raise TypeError(
+                    "DDPGConfig.env_kwargs['params'] must be a JSON object to merge --params "
+                    f"into, got {type(base).__name__}"
+                )
+            self.env_kwargs = {**self.env_kwargs, "params": {**base, **over}}
+        for name in ("switch_entry", "switch_exit"):
+            v = getattr(self, name)
+            if v is not None:
+                v = [float(a) for a in v]
+                if not v or not all(np.isfinite(a) and a > 0 for a in v):
+                    raise ValueError(
+                        f"DDPGConfig.{name} must be positive finite half-widths, got {v}"
+                    )
+                setattr(self, name, v)
+        if self.switch_exit is not None and self.switch_entry is None:
+            raise ValueError("DDPGConfig.switch_exit needs switch_entry")
+        if self.switch_exit is not None:
+            assert self.switch_entry is not None
+            if len(self.switch_exit) != len(self.switch_entry) or any(
+                x < e for x, e in zip(self.switch_exit, self.switch_entry, strict=False)
+            ):
+                raise ValueError(
+                    "DDPGConfig.switch_exit must have switch_entry's length and be >= it "
+                    f"componentwise, got {self.switch_exit} vs {self.switch_entry}"
+                )
         self.net = [int(n) for n in self.net]
+
+
+def load_params(text: str) -> dict[str, Any]:
+    """Robot parameter overrides from ``text``: a JSON object, or the path of a file holding
+    one (``--params FILE|JSON``).
+
+    Raises:
+        ValueError: for text that is neither a readable file nor JSON, or JSON that is not
+            an object.
+    """
+    from pathlib import Path
+
+    src = str(text).strip()
+    where = "DDPGConfig.params"
+    if not src.startswith("{"):
+        path = Path(src).expanduser()
+        if not path.is_file():
+            raise ValueError(f"{where}: {text!r} is neither a JSON object nor an existing file")
+        src = path.read_text()
+        where = f"DDPGConfig.params ({path})"
+    try:
+        value = json.loads(src)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{where}: not valid JSON ({exc})") from exc
+    if not isinstance(value, dict):
+        raise ValueError(f"{where}: must be a JSON object of parameter overrides, got {value!r}")
+    return _json_ready(value, "params")
 
 
 def field_help() -> dict[str, str]:

@@ -59,7 +59,13 @@ from nmpc_gym.train.callbacks import (
 from nmpc_gym.train.cli import config_to_argv
 from nmpc_gym.train.config import DDPGConfig
 from nmpc_gym.train.env_util import make_train_env
-from nmpc_gym.train.provenance import parent_record, portable_command, portable_path, versions
+from nmpc_gym.train.provenance import (
+    git_commit,
+    parent_record,
+    portable_command,
+    portable_path,
+    versions,
+)
 from nmpc_gym.train.selection import evaluate_checkpoint
 
 __all__ = ["DDPGConfig", "make_train_env", "prefill_replay_buffer", "run_record", "train_ddpg"]
@@ -165,7 +171,8 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
     )
     t0 = time.perf_counter()
     shaping = (config.env_id, config.env_kwargs, config.upright_bonus, config.bonus_width)
-    env = Monitor(make_train_env(*shaping, config.lqr_assist))
+    switch = (config.switch_entry, config.switch_exit)
+    env = Monitor(make_train_env(*shaping, config.lqr_assist, *switch))
     env.reset(seed=config.seed)
     env.action_space.seed(config.seed)
     model = _make_model(config, env)
@@ -188,6 +195,8 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
         log_path=out,
         t_start=t0,
         callback_after_eval=EvalPostfix(bar) if bar is not None else None,
+        switch_entry=config.switch_entry,
+        switch_exit=config.switch_exit,
     )
     ck_every = config.eval_every if config.checkpoint_every is None else config.checkpoint_every
     callbacks: list[BaseCallback] = []
@@ -215,6 +224,7 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
             config.final_episodes,
             config.final_seed,
             config.eval_lqr,
+            *switch,
         )
         fenv.close()
     wall = time.perf_counter() - t0
@@ -246,6 +256,7 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
         "wall_time_s": wall,
         "steps_per_s": config.steps / train_time,
         "versions": versions(),
+        "git": git_commit(),
         "machine": platform.processor() or platform.machine(),
     }
     base_env.close()

@@ -21,7 +21,7 @@ import numpy as np
 
 import nmpc_gym
 
-__all__ = ["parent_record", "portable_command", "portable_path", "versions"]
+__all__ = ["git_commit", "parent_record", "portable_command", "portable_path", "versions"]
 
 _PACKAGE = Path(nmpc_gym.__file__).resolve().parent
 
@@ -105,3 +105,24 @@ def versions() -> dict[str, str]:
         "gymnasium": gym.__version__,
         "numpy": np.__version__,
     }
+
+
+def git_commit() -> dict[str, Any] | None:
+    """``{"commit": HEAD, "dirty": bool}`` of the checkout the package runs from (``dirty``:
+    tracked files under ``nmpc_gym/`` differ from HEAD), ``None`` outside a git checkout."""
+    import subprocess
+
+    root = _PACKAGE.parent
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "HEAD"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()  # fmt: skip
+        diff = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+             "nmpc_gym"],
+            capture_output=True, text=True, timeout=10, check=True,
+        ).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": head, "dirty": bool(diff)} if head else None

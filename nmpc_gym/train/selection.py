@@ -34,9 +34,12 @@ from nmpc_gym.train.provenance import portable_command, portable_path
 
 __all__ = [
     "LQR_COLUMNS",
+    "ProgressMeter",
     "combine_evaluations",
+    "combine_progress",
     "deterministic_actor",
     "evaluate_checkpoint",
+    "evaluate_checkpoint_progress",
     "reselect",
     "selection_key",
     "with_lqr_switch",
@@ -67,14 +70,17 @@ def deterministic_actor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
         return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
-def with_lqr_switch(act: Callable[[np.ndarray], Any], env: gym.Env) -> Any:
+def with_lqr_switch(
+    act: Callable[[np.ndarray], Any], env: gym.Env, entry: Any = None, exit: Any = None
+) -> Any:
     """``act`` (an observation policy in ``env``'s, possibly normalised, action units)
     switched to the robot's LQR inside its preset's switch region.
 
     The LQR and switch are ``preset_for(model).lqr(model, dt)`` / ``.switch()`` of
     ``env.unwrapped``, the observation map ``observation_for(env)``; the LQR's physical
     input is mapped linearly onto ``env.action_space`` (the identity without
-    ``RescaleAction``).
+    ``RescaleAction``). ``entry`` / ``exit``: the switch's boxes (default: the preset's,
+    see :func:`~nmpc_gym.wrappers.shaping.preset_switch`).
 
     Returns:
         A state-feedback :class:`~nmpc_gym.policies.SwitchingController` (raw state ->
@@ -85,6 +91,7 @@ def with_lqr_switch(act: Callable[[np.ndarray], Any], env: gym.Env) -> Any:
     """
     from nmpc_gym.policies import SwitchingController, observation_for
     from nmpc_gym.presets import preset_for
+    from nmpc_gym.wrappers.shaping import preset_switch
 
     base = env.unwrapped
     preset = preset_for(base.model)
@@ -100,7 +107,91 @@ def with_lqr_switch(act: Callable[[np.ndarray], Any], env: gym.Env) -> Any:
     def lqr_in_env_units(x: np.ndarray) -> np.ndarray:
         return alo + (ahi - alo) * (lqr(x) - lo) / (hi - lo)
 
-    return SwitchingController(act, lqr_in_env_units, preset.switch(), observe=observation_for(env))
+    sw = preset_switch(preset, entry, exit, "with_lqr_switch")
+    return SwitchingController(act, lqr_in_env_units, sw, observe=observation_for(env))
+
+
+#: Width [rad] of the goal closeness ``exp(-|e|^2 / (2 w^2))`` of :class:`ProgressMeter`.
+CLOSENESS_WIDTH = 1.0
+
+
+class ProgressMeter(gym.Wrapper):
+    """Measures how close to the goal an evaluation gets, for the tie-break of the selection.
+
+    Over all steps of all episodes run through it: :attr:`upright_fraction`, the fraction of
+    steps at which the robot's goal test (``preset.upright(x, TOL)``) holds, and
+    :attr:`closeness`, the mean of ``exp(-|e|^2 / (2 w^2))`` with ``e =
+    preset.goal_error(x)`` and ``w`` = :data:`CLOSENESS_WIDTH` (Pendubot: 1 upright, 0.007
+    hanging; 0 if the preset has no ``goal_error``). Both grow as a policy learns to get up
+    before any episode succeeds; a checkpoint that does nothing scores lowest.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        from nmpc_gym.evaluation import TOL
+        from nmpc_gym.presets import preset_for
+
+        super().__init__(env)
+        preset = preset_for(env.unwrapped.model)
+        self._upright = getattr(preset, "upright", None)
+        self._error = getattr(preset, "goal_error", None)
+        self._tol = TOL
+        self.n = 0
+        self._up = 0
+        self._close = 0.0
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        out = self.env.step(action)
+        x = self.env.unwrapped.state
+        self.n += 1
+        if callable(self._upright) and self._upright(x, self._tol):
+            self._up += 1
+        if callable(self._error):
+            e = np.asarray(self._error(x), dtype=float)
+            self._close += float(np.exp(-0.5 * float(e @ e) / CLOSENESS_WIDTH**2))
+        return out
+
+    @property
+    def upright_fraction(self) -> float:
+        return self._up / self.n if self.n else 0.0
+
+    @property
+    def closeness(self) -> float:
+        return self._close / self.n if self.n else 0.0
+
+    def progress(self) -> tuple[float, float]:
+        """``(upright_fraction, closeness)``."""
+        return (self.upright_fraction, self.closeness)
+
+
+def evaluate_checkpoint_progress(
+    model: Any,
+    env: gym.Env,
+    n_episodes: int,
+    seed: int,
+    with_lqr: bool = True,
+    switch_entry: Any = None,
+    switch_exit: Any = None,
+) -> tuple[
+    SwingUpEvaluation, SwingUpEvaluation | None, tuple[float, float], tuple[float, float] | None
+]:
+    """:func:`evaluate_checkpoint` plus the :class:`ProgressMeter` figures
+    ``(upright_fraction, closeness)`` of each evaluation (``None`` without ``with_lqr``)."""
+    act = deterministic_actor(model)
+    meter = ProgressMeter(env)
+    alone = evaluate_swingup(act, meter, n_episodes, seed)
+    p_alone = meter.progress()
+    lqr = p_lqr = None
+    if with_lqr:
+        meter = ProgressMeter(env)
+        lqr = evaluate_swingup(
+            with_lqr_switch(act, env, switch_entry, switch_exit),
+            meter,
+            n_episodes,
+            seed,
+            state_feedback=True,
+        )
+        p_lqr = meter.progress()
+    return alone, lqr, p_alone, p_lqr
 
 
 def evaluate_checkpoint(
@@ -109,31 +200,53 @@ def evaluate_checkpoint(
     n_episodes: int,
     seed: int,
     with_lqr: bool = True,
+    switch_entry: Any = None,
+    switch_exit: Any = None,
 ) -> tuple[SwingUpEvaluation, SwingUpEvaluation | None]:
     """Swing-up evaluations of ``model``'s deterministic actor on ``env``, alone and (with
-    ``with_lqr``) with the LQR switch, both on the seeds ``seed, seed + 1, ...``."""
-    act = deterministic_actor(model)
-    alone = evaluate_swingup(act, env, n_episodes, seed)
-    lqr = None
-    if with_lqr:
-        lqr = evaluate_swingup(
-            with_lqr_switch(act, env), env, n_episodes, seed, state_feedback=True
-        )
+    ``with_lqr``) with the LQR switch (boxes ``switch_entry`` / ``switch_exit``, default the
+    preset's), both on the seeds ``seed, seed + 1, ...``."""
+    alone, lqr, _, _ = evaluate_checkpoint_progress(
+        model, env, n_episodes, seed, with_lqr, switch_entry, switch_exit
+    )
     return alone, lqr
 
 
-def selection_key(ev: SwingUpEvaluation, min_success: float = 1.0) -> tuple[float, ...]:
+def selection_key(
+    ev: SwingUpEvaluation,
+    min_success: float = 1.0,
+    progress: tuple[float, float] | None = None,
+) -> tuple[float, ...]:
     """Sort key of the selection rule (larger is better).
 
     Evaluations with ``success_rate >= min_success`` rank above all others and among
     themselves by the smaller velocity-limit violation (``max_violation_dq1 +
     max_violation_dq2``), then the success rate, then the mean return; below the
     threshold the success rate ranks first, then the smaller violation, then the return.
+    When no episode succeeded, the smaller violation would pick the laziest checkpoint
+    (one that never moves violates nothing): then ``progress`` ranks first
+    (:class:`ProgressMeter`: the upright fraction, then the goal closeness), then the
+    return, then the smaller violation.
     """
     viol = ev.max_violation_dq1 + ev.max_violation_dq2
     if ev.success_rate >= min_success - 1e-12:
         return (1.0, -viol, ev.success_rate, ev.mean_return)
+    if ev.success_rate <= 0.0:
+        up, close = progress if progress is not None else (0.0, 0.0)
+        return (0.0, 0.0, up, close, ev.mean_return, -viol)
     return (0.0, ev.success_rate, -viol, ev.mean_return)
+
+
+def combine_progress(
+    alone: tuple[float, float], lqr: tuple[float, float] | None, select_on: str
+) -> tuple[float, float]:
+    """The progress figures a checkpoint is selected on (like :func:`combine_evaluations`:
+    ``alone``, ``lqr`` or the componentwise smaller of ``both``)."""
+    if select_on == "alone" or lqr is None:
+        return alone
+    if select_on == "lqr":
+        return lqr
+    return (min(alone[0], lqr[0]), min(alone[1], lqr[1]))
 
 
 def combine_evaluations(
@@ -181,6 +294,16 @@ def _row_evaluation(row: dict[str, Any], prefix: str) -> SwingUpEvaluation:
     )
 
 
+def _row_progress(row: dict[str, Any], prefix: str) -> tuple[float, float]:
+    """The :class:`ProgressMeter` figures of one curve row (0 in curves written before)."""
+
+    def g(k: str) -> float:
+        v = row.get(prefix + k)
+        return float(v) if v not in (None, "") else 0.0
+
+    return (g("upright_fraction"), g("closeness"))
+
+
 def reselect(
     run_dir: str | Path,
     select_on: str = "both",
@@ -219,8 +342,9 @@ def reselect(
 
     def key(r: dict[str, Any]) -> tuple[float, ...]:
         lqr = _row_evaluation(r, "lqr_") if select_on != "alone" else None
+        prog = combine_progress(_row_progress(r, ""), _row_progress(r, "lqr_"), select_on)
         return selection_key(
-            combine_evaluations(_row_evaluation(r, ""), lqr, select_on), min_success
+            combine_evaluations(_row_evaluation(r, ""), lqr, select_on), min_success, prog
         )
 
     best = max(cands, key=key)
@@ -239,8 +363,9 @@ def reselect(
         hp.get("bonus_width", 0.1),
     )  # fmt: skip
     fin, fin_lqr = evaluate_checkpoint(
-        DDPG.load(dst / "best_model.zip", device="cpu"), env, final_episodes, final_seed
-    )
+        DDPG.load(dst / "best_model.zip", device="cpu"), env, final_episodes, final_seed,
+        True, hp.get("switch_entry"), hp.get("switch_exit"),
+    )  # fmt: skip
     assert fin_lqr is not None
     base = env.unwrapped
     env.close()

@@ -27,7 +27,7 @@ import numpy as np
 
 from nmpc_gym.presets import Preset, preset_for
 
-__all__ = ["LQRAssist", "UprightBonus"]
+__all__ = ["LQRAssist", "UprightBonus", "preset_switch"]
 
 
 def _preset(env: gym.Env, who: str, needs: tuple[str, ...]) -> tuple[Any, Preset]:
@@ -47,6 +47,35 @@ def _preset(env: gym.Env, who: str, needs: tuple[str, ...]) -> tuple[Any, Preset
             f"{' / '.join(missing)}"
         )
     return model, preset
+
+
+def preset_switch(
+    preset: Preset, entry: Any = None, exit: Any = None, who: str = "preset_switch"
+) -> Any:
+    """``preset.switch()`` with its entry box replaced by ``entry`` (half-widths per state
+    component) and its exit box by ``exit`` (default: the preset's exit box scaled like the
+    entry box, ``exit_0 * entry / entry_0``); the preset's box for ``entry=None``.
+
+    Raises:
+        ValueError: for ``exit`` without ``entry``, or boxes the switch rejects (wrong
+            length, not ``0 < entry <= exit``), naming ``who``.
+    """
+    sw = preset.switch()
+    if entry is None:
+        if exit is not None:
+            raise ValueError(f"{who}: a switch exit box needs an entry box")
+        return sw
+    e = np.asarray(entry, dtype=float).ravel()
+    if e.shape != sw.entry.shape:
+        raise ValueError(
+            f"{who}: switch entry needs {sw.entry.size} half-widths (one per state "
+            f"component), got {e.size}"
+        )
+    x = sw.exit * e / sw.entry if exit is None else np.asarray(exit, dtype=float).ravel()
+    try:
+        return type(sw)(e, x, sw.x_eq, sw.angle_indices)
+    except ValueError as exc:
+        raise ValueError(f"{who}: {exc}") from exc
 
 
 class UprightBonus(gym.RewardWrapper, gym.utils.RecordConstructorArgs):
@@ -103,17 +132,27 @@ class LQRAssist(gym.ActionWrapper, gym.utils.RecordConstructorArgs):
     Args:
         env: an env with physical actions (wrap it *before* ``RescaleAction``), an
             ``unwrapped.model``/``.state``/``.dt``, and a preset with ``lqr`` and ``switch``.
+        entry, exit: the switch's boxes (default: the preset's, see :func:`preset_switch`).
+
+    The LQR is the preset's for the env's own model (``env.unwrapped.model``: a
+    retargeted robot's parameters and torque limit) at the env's period.
 
     Raises:
         TypeError: if the env or its preset has no LQR / switch.
+        ValueError: for switch boxes of the wrong length or not ``0 < entry <= exit``.
     """
 
-    def __init__(self, env: gym.Env) -> None:
+    def __init__(self, env: gym.Env, entry: Any = None, exit: Any = None) -> None:
         model, preset = _preset(env, "LQRAssist", ("lqr", "switch"))
-        gym.utils.RecordConstructorArgs.__init__(self)
+        switch = preset_switch(preset, entry, exit, "LQRAssist")
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            entry=None if entry is None else [float(v) for v in np.ravel(entry)],
+            exit=None if exit is None else [float(v) for v in np.ravel(exit)],
+        )
         gym.ActionWrapper.__init__(self, env)
         self.lqr = preset.lqr(model, env.unwrapped.dt)
-        self.switch = preset.switch()
+        self.switch = switch
 
     def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
         self.switch.reset()
