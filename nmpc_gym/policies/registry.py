@@ -41,6 +41,10 @@ DESCRIPTIONS = {
     "pendubot-ddpg-unshaped": (
         "Pendubot swing-up without the velocity-limit penalty (fast, violates the |dq| limits)"
     ),
+    "pendubot-ddpg-global": (
+        "Pendubot swing-up and hold from any state (starts uniform over the angles and "
+        "|dq| <= dq_max); fast, violates the |dq| limits"
+    ),
     "pendubot-ddpg-filtered": (
         "Pendubot swing-up fine-tuned *through* the NMPC safety filter "
         "(nmpc_gym/PendubotFilteredShort-v0); acts as the filter's proposal"
