@@ -41,7 +41,8 @@ class SweepExperiment:
         run: ``(config, seed) -> row``; ``config`` holds only keys of ``options``.
         options: accepted configuration keys -> their default (``...``: required).
         summarize: rows of one configuration -> summary figures (default: medians).
-        metrics: the columns the summary plot shows (``(column, label)``).
+        metrics: the columns the summary plot shows: ``(column, label)`` or
+            ``(column, label, yscale)`` (``"symlog"`` for figures spanning decades).
     """
 
     name: str
@@ -49,7 +50,7 @@ class SweepExperiment:
     run: Callable[[dict[str, Any], int], Row]
     options: Mapping[str, Any]
     summarize: Callable[[Sequence[Row]], dict[str, Any]] | None = None
-    metrics: tuple[tuple[str, str], ...] = field(default=())
+    metrics: tuple[tuple[str, ...], ...] = field(default=())
 
     def check(self, config: Mapping[str, Any], where: str) -> dict[str, Any]:
         """``config`` with the defaults filled in; ``ValueError`` for unknown / missing keys."""
@@ -200,8 +201,8 @@ EXPERIMENTS: dict[str, SweepExperiment] = {
             (
                 ("success", "success"),
                 ("swingup_time", "swing-up time [s]"),
-                ("max_violation_dq1", "max excess dq1 [rad/s]"),
-                ("max_violation_dq2", "max excess dq2 [rad/s]"),
+                ("max_violation_dq1", "max excess over dq1 limit [rad/s]", "symlog"),
+                ("max_violation_dq2", "max excess over dq2 limit [rad/s]", "symlog"),
             ),
         ),
         SweepExperiment(
@@ -222,8 +223,8 @@ EXPERIMENTS: dict[str, SweepExperiment] = {
             },
             None,
             (
-                ("rmse", "RMSE [m]"),
-                ("max_error", "max error [m]"),
+                ("rmse", "RMSE [m]", "log"),
+                ("max_error", "max error [m]", "log"),
                 ("crashed", "crashed"),
                 ("solve_median_ms", "RTI median [ms]"),
             ),

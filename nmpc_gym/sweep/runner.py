@@ -310,39 +310,53 @@ def _plots(out: Path, rows: Sequence[dict[str, Any]]) -> list[Path]:
     for exp_name in dict.fromkeys(r["experiment"] for r in rows):
         exp = get_experiment(exp_name)
         mine = [r for r in rows if r["experiment"] == exp_name and r["status"] == "ok"]
-        metrics = [(k, lab) for k, lab in exp.metrics if any(r.get(k) is not None for r in mine)]
+        metrics = [m for m in exp.metrics if any(r.get(m[0]) is not None for r in mine)]
         if not mine or not metrics:
             continue
         names = list(dict.fromkeys(r["config"] for r in rows if r["experiment"] == exp_name))
+        # one grid key for all: tick labels are its values, the key is the axis label
+        keys = {n.split("=", 1)[0] for n in names}
+        single = len(keys) == 1 and all("=" in n and "," not in n for n in names)
+        ticks = [n.split("=", 1)[1] for n in names] if single else names
         try:
             fig, axes = new_figure(1, len(metrics), figsize=(3.6 * len(metrics) + 0.6, 4.0),
                                    squeeze=False)  # fmt: skip
         except ImportError:
             return paths
         rng = np.random.default_rng(0)
-        for ax, (key, label) in zip(axes[0], metrics, strict=True):
+        for ax, (key, label, *scale) in zip(axes[0], metrics, strict=True):
+            rate_plot = key in ("success", "crashed")
             for i, name in enumerate(names):
                 vals = [r.get(key) for r in mine if r["config"] == name]
                 vals = [float(v) for v in vals if v is not None and not isinstance(v, str)]
                 if not vals:
                     continue
-                if all(v in (0.0, 1.0) for v in vals) and key in ("success", "crashed"):
+                if rate_plot:
                     rate = 100.0 * sum(vals) / len(vals)
                     ax.bar(i, rate, color="C0", alpha=0.7)
                     ax.text(i, rate, f"{rate:.0f}%", ha="center", va="bottom", fontsize=8)
                     continue
                 x = i + 0.12 * rng.uniform(-1, 1, len(vals))
                 ax.plot(x, vals, "o", ms=3, alpha=0.5, color="C0")
-                ax.plot([i - 0.3, i + 0.3], [np.median(vals)] * 2, "-", color="C3", lw=2)
-            if key in ("success", "crashed"):
+                med = float(np.median(vals))
+                ax.plot([i - 0.3, i + 0.3], [med] * 2, "-", color="C3", lw=2)
+            if rate_plot:
                 ax.set_ylabel(f"{label} [% of seeds]")
-                ax.set_ylim(0, 110)
+                ax.set_ylim(0, 112)
             else:
                 ax.set_ylabel(label)
+                if scale and scale[0] == "symlog":
+                    pos = [float(r[key]) for r in mine if isinstance(r.get(key), int | float)
+                           and r[key] > 0]  # fmt: skip
+                    ax.set_yscale("symlog", linthresh=min(pos) if pos else 1e-3)
+                elif scale:
+                    ax.set_yscale(scale[0])
             ax.set_xticks(range(len(names)))
-            ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
-            ax.grid(alpha=0.3, axis="y")
-            ax.set_title(label, fontsize=10)
+            ax.set_xticklabels(ticks, rotation=30 if not single else 0,
+                               ha="right" if not single else "center", fontsize=8)  # fmt: skip
+            if single:
+                ax.set_xlabel(next(iter(keys)))
+            ax.grid(alpha=0.3, axis="y", which="both")
         n_seeds = len({r["seed"] for r in mine})
         fig.suptitle(f"sweep: {exp_name}, {n_seeds} seeds per configuration "
                      "(dots: seeds, red: median)", fontsize=11)  # fmt: skip
