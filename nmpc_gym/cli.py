@@ -66,13 +66,19 @@ def _mixed_initiative(args: argparse.Namespace, rest: list[str]) -> int:
     return run(args)
 
 
+def _pilot(args: argparse.Namespace, rest: list[str]) -> int:
+    from nmpc_gym.experiments.mixed_initiative.live import main as pilot_main
+
+    return pilot_main(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``nmpc-gym`` console script."""
     parser = argparse.ArgumentParser(prog="nmpc-gym", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("demo", help="make each environment and print a few steps of its raw state")
-    p.add_argument("--steps", type=int, default=5)
+    p.add_argument("--steps", type=int, default=5, help="steps per environment (default 5)")
     p.set_defaults(func=_demo)
 
     p = sub.add_parser(
@@ -117,6 +123,12 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("mixed-initiative", help=mixed_initiative.HELP)
     mixed_initiative.add_arguments(p)
     p.set_defaults(func=_mixed_initiative)
+
+    from nmpc_gym.experiments.mixed_initiative import live  # pygame loads on run
+
+    p = sub.add_parser("pilot", help="fly the MikroKopter yourself (keyboard/gamepad), MI-assisted")
+    live.add_arguments(p)
+    p.set_defaults(func=_pilot)
 
     from nmpc_gym.benchmarks import BENCHMARKS
 

@@ -186,6 +186,9 @@ class MikroKopterArenaEnv(MikroKopterEnv):
     #: Radius [m] of the safe ball drawn around the reference by ``render()`` (``None``:
     #: none); the mixed-initiative wrapper sets it to its ``r``.
     ball_radius: float | None = None
+    #: PH index drawn as a bar by ``render()`` (``None``: none) and a status line.
+    hud_lambda: float | None = None
+    hud_text: str = ""
     RENDER_PANEL: ClassVar[int] = 400
 
     def __init__(
@@ -294,4 +297,11 @@ class MikroKopterArenaEnv(MikroKopterEnv):
                 cv.circle(c, (o.radius[j] + self.vehicle_radius) * view.scale, (150, 70, 170), 1.0)
             if self.ball_radius is not None:
                 cv.circle(view(ref[ia], ref[ib]), self.ball_radius * view.scale, (40, 160, 60), 1.5)
+        if self.hud_lambda is not None:  # PH index bar, top left
+            lam = min(max(float(self.hud_lambda), 0.0), 1.0)
+            cv.rect(10, 8, 10 + 150, 20, (225, 225, 225))
+            cv.rect(10, 8, 10 + 150 * lam, 20, (40, 160, 60) if lam > 0.5 else (220, 120, 40))
+            cv.rect(10, 8, 10 + 150, 20, (90, 90, 90), width=1.0)
+        if self.hud_text:
+            cv.text((10, 26), self.hud_text, scale=2, background=(250, 250, 250))
         return cv.image

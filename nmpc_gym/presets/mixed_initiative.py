@@ -115,7 +115,7 @@ class MixedInitiativeParams:
     ball_l1: float = 0.0
     ball_l2: float = 1e3
     omega_min: float = 0.0
-    rotor_margin: float = 2e-3
+    rotor_margin: float = 5e-3
     rotor_l2: float = 1e4
 
     def __post_init__(self) -> None:
@@ -337,6 +337,9 @@ class MixedInitiative:
         self.solver = RTISolver(self.ocp, **solver_options)
         self._times = self.params.dt * np.arange(self.params.N + 1)
         self._P = np.tile(self.ocp.p[0], (self.params.N + 1, 1))
+        #: a constant ``lambda`` in ``(0, 1)`` instead of the PH index (``None``: blend);
+        #: e.g. just below 1 for unassisted flight (the NMPC tracks the pilot only)
+        self.fixed_lambda: float | None = None
         self.reset()
 
     def hover_command(self) -> np.ndarray:
@@ -348,7 +351,7 @@ class MixedInitiative:
         """Forget the previous solution (``lambda`` back to ``lambda0``); warm start at ``x0``."""
         self._prev_eta: np.ndarray | None = None
         self._prev_ref: np.ndarray | None = None
-        self.lam = self.params.lambda0
+        self.lam = self.params.lambda0 if self.fixed_lambda is None else self.fixed_lambda
         if x0 is None:
             self.solver.reset()
         else:
@@ -378,6 +381,8 @@ class MixedInitiative:
             d_res = float(np.sqrt(np.max(np.einsum("ij,ij->i", diff, diff))))
             if math.isfinite(d_res):
                 self.lam = self.blend.from_distance(d_res)
+        if self.fixed_lambda is not None:
+            self.lam = self.fixed_lambda
         ref = self.reference_horizon(t)
         P = self._P
         P[:, 0] = self.lam
@@ -434,9 +439,9 @@ class PilotWeights:
 #: weights (well damped, precise) and little noise.
 PILOTS: dict[str, PilotWeights] = {
     "novice": PilotWeights(
-        Q1=(10.0, 10.0, 40.0), Q2=(0.1, 0.1, 1.0), Q3=(0.05, 0.05, 1.0),
-        Q4=(0.05, 0.05, 1.0), Q5=10.0, R1=1e-3, terminal=1.0,
-        noise_std=0.035, noise_tau=0.5, thrust_noise_std=8e-4,
+        Q1=(10.0, 10.0, 40.0), Q2=(0.3, 0.3, 1.0), Q3=(0.05, 0.05, 1.0),
+        Q4=(0.3, 0.3, 1.0), Q5=10.0, R1=1e-3, terminal=1.0,
+        noise_std=0.025, noise_tau=0.5, thrust_noise_std=8e-4,
     ),
     "experienced": PilotWeights(
         Q1=(200.0, 200.0, 400.0), Q2=(1.0, 1.0, 10.0), Q3=(20.0, 20.0, 20.0),
@@ -484,8 +489,11 @@ class SimulatedPilot:
 
     ``command(x, t)`` returns ``nu^r = (phi_1*, theta_1*, Omega_1*)`` plus the pilot's
     seeded noise (an Ornstein-Uhlenbeck process per channel, :class:`PilotWeights`),
-    clipped to the model's rotor-speed range. The pilot tracks the same reference as
-    the MI controller (the helix), but sees nothing of the ball or the obstacles.
+    clipped to the model's rotor-speed range; ``joystick(x, t)`` the same as the joystick
+    command ``(phi_h, theta_h, F_z,h)`` of sec. 7.5.1 (what the experiment uses: the four
+    rotor speeds of a pilot's plan are no joystick input, and fed to the MI NMPC as
+    references they drove single rotors to a stall, measured). The pilot tracks the same
+    reference as the MI controller (the helix), but sees nothing of the ball or the obstacles.
 
     Args:
         reference: callable ``t -> (3,)`` (or samples / a point).
@@ -559,3 +567,10 @@ class SimulatedPilot:
         om_max = float(self.model.params.omega_max)
         nu[2:6] = np.clip(nu[2:6], 0.0, om_max)
         return nu
+
+    def joystick(self, x: Any, t: float) -> np.ndarray:
+        """The pilot's joystick command ``(phi_h, theta_h, F_z,h)`` (sec. 7.5.1): the attitude
+        of (7.10) and the total thrust ``F_z,h = C_T sum_i Omega_h,i^2`` (3.20) of its rotor
+        speeds, which :func:`pilot_reference` maps back to ``Omega_ss 1_4`` (Remark 3)."""
+        nu = self.command(x, t)
+        return np.array([nu[0], nu[1], self.model.params.C_T * float(np.sum(nu[2:6] ** 2))])

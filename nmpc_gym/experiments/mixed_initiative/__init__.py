@@ -14,9 +14,10 @@ flies simulated pilots (7.9)-(7.10) through ``nmpc_gym/MikroKopterMixedInitiativ
 * ``nb-sweep``: Fig. 7.9, violin plots of the solve time per SQP iteration (= per RTI)
   for several virtual horizons ``N_b``, both pilots.
 
-``mixed-initiative replay FILE`` is not available: the live pilot (``nmpc-gym pilot``) was
-not built. Times are wall-clock on the machine at hand (shared CPUs inflate the tails);
-the CPU time of the solving thread is reported next to it.
+``replay FILE``: plot a session recorded by ``nmpc-gym pilot`` (:mod:`~.live`, a human
+flying it with keyboard or gamepad) into ``DIR``. Times are wall-clock on the machine at
+hand (shared CPUs inflate the tails); the CPU time of the solving thread is reported next
+to it.
 """
 
 from __future__ import annotations
@@ -66,9 +67,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         p, EXPERIMENTS, DESCRIPTION, "results/mixed_initiative",
         "short version (2 runs of 3 s per pilot, 1 run per N_b) used by the tests",
     )  # fmt: skip
+    for action in p._actions:  # "replay FILE" next to the experiments
+        if action.dest == "name":
+            action.choices = [*action.choices, "replay"]  # type: ignore[misc]
+    p.add_argument("file", nargs="?", help="replay: the session file of `nmpc-gym pilot`")
     p.add_argument(
         "--runs", type=int, default=None,
-        help="seeded runs per pilot (default: 20, --quick: 2; nb-sweep: 5 per N_b)",
+        help="seeded runs per pilot (default: 20, --quick: 2; nb-sweep: 3 per N_b)",
+    )  # fmt: skip
+    p.add_argument(
+        "--no-deadline", action="store_true",
+        help="never apply the deadline fallback of sec. 7.5.4 (late solves still counted)",
     )  # fmt: skip
 
 
@@ -79,6 +88,7 @@ def run_experiment(
     codegen: bool = True,
     show_progress: bool = True,
     runs: int | None = None,
+    deadline: bool = True,
 ) -> dict[str, Any]:
     """Run one experiment (or ``"all"``) and return its numbers (also written to ``out``).
 
@@ -92,7 +102,7 @@ def run_experiment(
         raise ValueError(f"mixed-initiative: runs must be >= 1, got {runs}")
     from nmpc_gym.experiments.mixed_initiative.harness import Options
 
-    opts = Options(output_dir(out), quick, codegen, show_progress, runs)
+    opts = Options(output_dir(out), quick, codegen, show_progress, runs, deadline)
     module = importlib.import_module(f"{__name__}.pilots")
     data: dict[str, Any] = {}
     for n in names:
@@ -106,8 +116,17 @@ def run_experiment(
 
 def run(args: argparse.Namespace) -> int:
     """Run the experiment selected by the parsed :func:`add_arguments` options."""
+    if args.name == "replay":
+        if not args.file:
+            raise SystemExit("nmpc-gym mixed-initiative replay: give the session FILE")
+        from nmpc_gym.experiments.mixed_initiative.live import replay
+
+        replay(args.file, args.out)
+        return 0
+    if args.file:
+        raise SystemExit(f"nmpc-gym mixed-initiative {args.name}: unexpected argument {args.file}")
     run_experiment(
         args.name, args.out, quick=args.quick, codegen=not args.no_codegen,
-        show_progress=not args.no_progress, runs=args.runs,
+        show_progress=not args.no_progress, runs=args.runs, deadline=not args.no_deadline,
     )  # fmt: skip
     return 0

@@ -16,7 +16,7 @@ __all__ = ["Options", "Run", "episode_metrics", "make_env", "run_episode"]
 
 #: The pilots, in plotting order, and their colours (Fig. 7.5: novice blue, experienced red).
 PILOT_NAMES = ("novice", "experienced")
-COLORS = {"novice": "tab:blue", "experienced": "tab:red"}
+COLORS = {"novice": "tab:blue", "experienced": "tab:red", "human": "tab:green"}
 
 
 @dataclass
@@ -28,6 +28,7 @@ class Options:
     codegen: bool
     show_progress: bool
     runs: int | None
+    deadline: bool = True
 
     def n_runs(self, full: int, quick: int) -> int:
         return self.runs if self.runs is not None else (quick if self.quick else full)
@@ -57,10 +58,15 @@ class Run:
     metrics: dict[str, Any]
 
 
-def make_env(n_b: int = 10, codegen: bool = True, **params: Any) -> MixedInitiativeWrapper:
-    """The MI env with the pilot's rotor-speed command (7.10) and ``N_b = n_b``."""
+def make_env(
+    n_b: int = 10, codegen: bool = True, deadline: bool = True, **params: Any
+) -> MixedInitiativeWrapper:
+    """The MI env with the pilot's joystick command (sec. 7.5.1, Remark 3), ``N_b = n_b``;
+    ``deadline``: the fallback of sec. 7.5.4 when a solve takes longer than the period."""
     mi_params = MixedInitiativeParams(n_b=n_b, **params)
-    return make_mixed_initiative_env(command="rotors", params=mi_params, codegen=codegen)
+    return make_mixed_initiative_env(
+        command="joystick", params=mi_params, codegen=codegen, deadline=deadline
+    )
 
 
 def run_episode(
@@ -81,8 +87,8 @@ def run_episode(
     crash = ""
     x = info["state"]
     for _ in range(n):
-        nu = sim.command(x, base.time)
-        _, _, term, _, info = env.step(nu)
+        cmd = sim.joystick(x, base.time)
+        _, _, term, _, info = env.step(cmd)
         x = info["state"]
         s = mi.last
         assert s is not None
@@ -143,6 +149,7 @@ def episode_metrics(run: Run, env: MixedInitiativeWrapper) -> dict[str, Any]:
         "solve_p99_us": float(np.percentile(t, 99)),
         "solve_max_us": float(t.max()),
         "fallbacks": int(sum(s != "success" for s in run.status)),
+        "late_steps": int(np.sum(t > 1e6 * env.unwrapped.dt)),
         "pilot_tilt_rms": float(np.sqrt(np.mean(run.nu_ref[:, 0:2] ** 2))),
         "mi_tilt_rms": float(np.sqrt(np.mean(run.nu_cmd[:, 0:2] ** 2))),
     }
@@ -171,6 +178,7 @@ def summarize(rows: list[dict[str, Any]], r: float) -> dict[str, Any]:
         "solve_p99_us": float(np.percentile(all_t, 99)),
         "solve_max_us": float(np.max(all_t)),
         "fallbacks": sum(row["fallbacks"] for row in rows),
+        "late_steps": sum(row["late_steps"] for row in rows),
         "steps": int(sum(row["steps"] for row in rows)),
     }
 

@@ -51,13 +51,14 @@ TABLE_KEYS = (
     ("solve_p99_us", "solve p99 [us]"),
     ("cpu_median_us", "CPU median [us]"),
     ("cpu_p99_us", "CPU p99 [us]"),
+    ("late_steps", "late (> 15 ms)"),
     ("fallbacks", "fallbacks"),
 )
 
 
 def _pilot_runs(pilot: str, opts: Options, n_b: int = 10, n_runs: int | None = None,
                 seed0: int = 0) -> list[Run]:  # fmt: skip
-    env = make_env(n_b=n_b, codegen=opts.codegen)
+    env = make_env(n_b=n_b, codegen=opts.codegen, deadline=opts.deadline)
     n = opts.n_runs(20, 2) if n_runs is None else n_runs
     steps = QUICK_STEPS if opts.quick else None
     out = []
@@ -238,7 +239,7 @@ def fig_rotors(opts: Options, runs: dict[str, list[Run]]) -> None:
 # ----------------------------------------------------------------------------- N_b sweep
 def run_nb_sweep(opts: Options) -> dict[str, Any]:
     """Fig. 7.9: solve time per SQP iteration (one RTI per step) for several ``N_b``."""
-    n_runs = opts.runs if opts.runs is not None else (1 if opts.quick else 5)
+    n_runs = opts.runs if opts.runs is not None else (1 if opts.quick else 3)
     nbs = (1, 10, 50) if opts.quick else NB_SWEEP
     times: dict[str, dict[int, np.ndarray]] = {p: {} for p in PILOT_NAMES}
     cpu: dict[str, dict[int, np.ndarray]] = {p: {} for p in PILOT_NAMES}
@@ -252,7 +253,7 @@ def run_nb_sweep(opts: Options) -> dict[str, Any]:
             rows.append({"pilot": p, "n_b": nb, **{k: s[k] for k in (
                 "runs", "steps", "solve_median_us", "solve_mean_us", "solve_p99_us",
                 "cpu_median_us", "cpu_mean_us", "cpu_p99_us", "mean_lambda", "max_distance",
-                "collisions", "fallbacks")}})  # fmt: skip
+                "collisions", "late_steps", "fallbacks")}})  # fmt: skip
     fig, axes = new_figure(2, 2, figsize=(10.0, 6.4), sharey="row")
     for j, p in enumerate(PILOT_NAMES):
         for i, (src, what) in enumerate(((times, "wall time"), (cpu, "CPU time of the thread"))):
