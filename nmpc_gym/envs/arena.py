@@ -297,11 +297,12 @@ class MikroKopterArenaEnv(MikroKopterEnv):
                 cv.circle(c, (o.radius[j] + self.vehicle_radius) * view.scale, (150, 70, 170), 1.0)
             if self.ball_radius is not None:
                 cv.circle(view(ref[ia], ref[ib]), self.ball_radius * view.scale, (40, 160, 60), 1.5)
-        if self.hud_lambda is not None:  # PH index bar, top left
+        x0, y0 = n + 12, 40  # head-up display: above the side view
+        if self.hud_lambda is not None:  # PH index bar
             lam = min(max(float(self.hud_lambda), 0.0), 1.0)
-            cv.rect(10, 8, 10 + 150, 20, (225, 225, 225))
-            cv.rect(10, 8, 10 + 150 * lam, 20, (40, 160, 60) if lam > 0.5 else (220, 120, 40))
-            cv.rect(10, 8, 10 + 150, 20, (90, 90, 90), width=1.0)
+            cv.rect(x0, y0, x0 + 150, y0 + 12, (225, 225, 225))
+            cv.rect(x0, y0, x0 + 150 * lam, y0 + 12, (40, 160, 60) if lam > 0.5 else (220, 120, 40))
+            cv.rect(x0, y0, x0 + 150, y0 + 12, (90, 90, 90), width=1.0)
         if self.hud_text:
-            cv.text((10, 26), self.hud_text, scale=2, background=(250, 250, 250))
+            cv.text((x0 + 160, y0 - 1), self.hud_text, scale=2, background=(250, 250, 250))
         return cv.image
