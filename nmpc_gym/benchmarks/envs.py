@@ -22,7 +22,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -34,6 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym._registration import ENV_IDS
 
 __all__ = ["BASELINE", "DEFAULT_ENVS", "bench_env", "main"]
@@ -155,7 +155,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             "nmpc_gym": nmpc_gym.__version__,
             "baseline": BASELINE,
         }
-        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+        args.json.write_text(json_dumps({"meta": meta, "results": results}))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

@@ -31,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
+from nmpc_gym._json import dumps as json_dumps
 
 __all__ = ["main", "pendubot_scenarios", "run_pendubot", "run_quadrotor"]
 
@@ -188,6 +189,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         nargs="+",
         default=["pendubot", "crazyflie", "mikrokopter"],
         choices=["pendubot", "crazyflie", "mikrokopter"],
+        help="robots to run (default: all three)",
     )
     p.add_argument("--no-codegen", action="store_true", help="CasADi VM instead of C")
     p.add_argument("--json", help="also write the rows to this JSON file")
@@ -231,7 +233,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         show(run_quadrotor(env_id[robot], min(a.episodes, 5), a.seconds, hover=True, **kw))
     if a.json:
         with open(a.json, "w", encoding="utf-8") as fh:
-            json.dump(rows, fh, indent=2, allow_nan=False)
+            fh.write(json_dumps(rows))
     return 0
 
 

@@ -20,12 +20,13 @@ its load; run it on an idle machine.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+
+from nmpc_gym._json import dumps as json_dumps
 
 __all__ = ["benchmark_policies", "benchmark_rollout", "main"]
 
@@ -203,11 +204,17 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         prog=prog or "python -m nmpc_gym.benchmarks.rollout",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--algos", nargs="+", default=["TD3", "DDPG", "SAC", "PPO", "A2C"])
+    p.add_argument(
+        "--algos", nargs="+", default=["TD3", "DDPG", "SAC", "PPO", "A2C"],
+        help="SB3 algorithms whose actors are timed (default: %(default)s)",
+    )  # fmt: skip
     p.add_argument(
         "--nets", nargs="*", default=[], help="extra networks, e.g. 64,64 (besides SB3's default)"
     )
-    p.add_argument("--codegen", nargs="+", default=["false", "true"], choices=["false", "true"])
+    p.add_argument(
+        "--codegen", nargs="+", default=["false", "true"], choices=["false", "true"],
+        help="time the rollout without / with compiled C (default: both)",
+    )  # fmt: skip
     p.add_argument(
         "--steps", type=int, default=300, help="filter steps timed (default %(default)s)"
     )
@@ -248,7 +255,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             )
         if a.json:
             with open(a.json, "w") as f:
-                json.dump(rows, f, indent=2)
+                f.write(json_dumps(rows))
         return 0
     res = benchmark_rollout(a.policy, a.n_steps, a.dt, a.number, a.repeat)
     base = res["sb3_rollout"]["median_us"]
@@ -269,7 +276,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             print(f"  {k:18s} unavailable: {v['error']}")
     if a.json:
         with open(a.json, "w") as f:
-            json.dump(res, f, indent=2)
+            f.write(json_dumps(res))
     return 0
 
 

@@ -31,7 +31,6 @@ defaults to one thread; with ``python -m`` set ``OMP_NUM_THREADS=1``.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -41,6 +40,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym.envs.quadrotor import QuadrotorEnv
 from nmpc_gym.models import Crazyflie, Pendubot
 from nmpc_gym.nmpc import OCP, RTISolver, solve_ocp_ipopt
@@ -513,7 +513,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         _print_steep(steep)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
-            json.dump(rows + [{"kind": "steep_step", **r} for r in steep], fh, indent=2)
+            fh.write(json_dumps(rows + [{"kind": "steep_step", **r} for r in steep]))
     return 0
 
 

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from nmpc_gym._json import dumps as json_dumps
+
 __all__ = ["determinism", "env_soak", "filter_soak", "main", "rss_mb", "trajectory_hash"]
 
 ENV_IDS = ("nmpc_gym/Pendubot-v0", "nmpc_gym/Crazyflie-v0", "nmpc_gym/MikroKopter-v0")
@@ -243,10 +245,15 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     p = argparse.ArgumentParser(
         prog=prog or "python -m nmpc_gym.benchmarks.soak", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--env-steps", type=int, default=1_000_000)
-    p.add_argument("--filter-steps", type=int, default=100_000)
-    p.add_argument("--hash-steps", type=int, default=2000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--env-steps", type=int, default=1_000_000, help="env steps (default 1e6)")
+    p.add_argument(
+        "--filter-steps", type=int, default=100_000, help="safety-filter steps (default 1e5)"
+    )
+    p.add_argument(
+        "--hash-steps", type=int, default=2000,
+        help="steps per env of the determinism check (default %(default)s)",
+    )  # fmt: skip
+    p.add_argument("--seed", type=int, default=0, help="seed of the trajectories")
     p.add_argument("--quick", action="store_true", help="2e4 env / 2e3 filter steps")
     p.add_argument("--hash-only", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--json", default=None, help="write the results to this JSON file")
@@ -289,7 +296,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         print(f"  {k:<32} {v[:16]}")
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(res, indent=2))
+        Path(a.json).write_text(json_dumps(res))
     return 0 if d["identical"] and not e["nonfinite_obs_or_reward"] else 1
 
 

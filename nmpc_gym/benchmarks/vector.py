@@ -21,7 +21,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -33,6 +32,7 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym._registration import VECTOR_ENTRY_POINTS
 
 __all__ = ["DEFAULT_ENVS", "DEFAULT_SIZES", "bench_vector", "main"]
@@ -160,7 +160,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             "gymnasium": gym.__version__,
             "nmpc_gym": nmpc_gym.__version__,
         }
-        args.json.write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+        args.json.write_text(json_dumps({"meta": meta, "results": results}))
         print(f"wrote {args.json}", file=sys.stderr)
     return 0
 

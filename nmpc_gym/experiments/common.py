@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
-import math
 import os
 import platform
 import textwrap
@@ -14,7 +12,8 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from nmpc_gym._json import dumps as json_dumps
+from nmpc_gym._json import jsonable
 
 __all__ = [
     "environment_info",
@@ -37,30 +36,16 @@ def output_dir(path: str | Path) -> Path:
 
 
 def to_jsonable(obj: Any) -> Any:
-    """Numpy scalars/arrays, paths and non-finite floats made JSON-safe (NaN/inf -> None)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, (np.integer, int)):
-        return int(obj)
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj if obj is None or isinstance(obj, str) else str(obj)
+    """Numpy scalars/arrays, paths and non-finite floats made JSON-safe (NaN/inf -> None);
+    :func:`nmpc_gym._json.jsonable`, the one converter of every file the package writes."""
+    return jsonable(obj)
 
 
 def write_json(path: str | Path, data: Any) -> Path:
     """Write ``data`` as indented, strict JSON (see :func:`to_jsonable`: no NaN/inf)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    text = json.dumps(to_jsonable(data), indent=2, allow_nan=False)
+    text = json_dumps(data)
     path.write_text(text + "\n", encoding="utf-8")
     return path
 

@@ -538,7 +538,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="nmpc-gym swingup", description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=1, help="seeded initial states near down-down")
     p.add_argument("--seed", type=int, default=0, help="first seed (episode i uses seed + i)")
-    p.add_argument("--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS))
+    p.add_argument(
+        "--variants", nargs="+", default=list(DEFAULT_VARIANTS), choices=list(VARIANTS),
+        help="configurations to compare: "
+        + "; ".join(f"{k}: {d}" for k, (d, _) in VARIANTS.items()),
+    )  # fmt: skip
     p.add_argument(
         "--policy",
         default=DEFAULT_POLICY,
@@ -552,7 +556,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="period of plant, LQR and NMPC [s] (default: the thesis' %(default)s)",
     )
     p.add_argument(
-        "--out", default="out/swingup", help="folder for plot.png, metrics.json, episodes.csv"
+        "--out",
+        default="out/swingup",
+        help="folder for table.txt, metrics.json, episodes.csv and swingup*.png",
     )
     p.add_argument(
         "--no-codegen", action="store_true", help="use the CasADi VM instead of compiled C"

@@ -160,11 +160,25 @@ def build_parser(prog: str = "python -m nmpc_gym.train") -> argparse.ArgumentPar
     sp.add_argument("--data-dir", default=None, help="destination (default: the package data)")
     rp = sub.add_parser("select", help="re-select a run's best checkpoint with another criterion")
     rp.add_argument("run", help="run directory")
-    rp.add_argument("--select-on", choices=SELECT_ON, default="both")
-    rp.add_argument("--select-min-success", type=float, default=0.95)
+    rp.add_argument(
+        "--select-on", choices=SELECT_ON, default="both",
+        help="evaluation that picks the checkpoint: the policy alone, with the LQR switch, "
+        "or both (the worse of the two; default)",
+    )  # fmt: skip
+    rp.add_argument(
+        "--select-min-success", type=float, default=0.95,
+        help="among checkpoints with at least this success rate the smallest velocity-limit "
+        "violation wins (default %(default)s)",
+    )  # fmt: skip
     rp.add_argument("--out", default=None, help="output directory (default: RUN/selected_<rule>)")
-    rp.add_argument("--final-episodes", type=int, default=50)
-    rp.add_argument("--final-seed", type=int, default=20_000)
+    rp.add_argument(
+        "--final-episodes", type=int, default=50,
+        help="episodes of the final re-evaluation of the chosen checkpoint (default %(default)s)",
+    )  # fmt: skip
+    rp.add_argument(
+        "--final-seed", type=int, default=20_000,
+        help="first seed of the final re-evaluation (disjoint from the selection seeds)",
+    )  # fmt: skip
     hp = sub.add_parser(
         "hold",
         help="up-and-held figures of a run or shipped policy from its seeded starts",

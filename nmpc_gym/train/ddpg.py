@@ -32,7 +32,6 @@ figures, wall time; paths relative, see :mod:`nmpc_gym.train.provenance`).
 
 from __future__ import annotations
 
-import json
 import platform
 import shlex
 import time
@@ -48,6 +47,7 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
 
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym.evaluation import SwingUpEvaluation
 from nmpc_gym.train.algorithms import AnchoredDDPG
 from nmpc_gym.train.callbacks import (
@@ -167,7 +167,7 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
     record = run_record(config)
     # written first, so even an interrupted run leaves its provenance behind
     (out / "run.json").write_text(
-        json.dumps({"command": record["command"], "config": record}, indent=2) + "\n"
+        json_dumps({"command": record["command"], "config": record}) + "\n"
     )
     t0 = time.perf_counter()
     shaping = (config.env_id, config.env_kwargs, config.upright_bonus, config.bonus_width)
@@ -260,7 +260,7 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
         "machine": platform.processor() or platform.machine(),
     }
     base_env.close()
-    (out / "policy.json").write_text(json.dumps(card, indent=2) + "\n")
+    (out / "policy.json").write_text(json_dumps(card) + "\n")
     metrics = {
         **card,
         "curve": evaluation.rows,
@@ -272,5 +272,5 @@ def train_ddpg(config: DDPGConfig) -> dict[str, Any]:
             "card": portable_path(out / "policy.json"),
         },
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (out / "metrics.json").write_text(json_dumps(metrics) + "\n")
     return metrics

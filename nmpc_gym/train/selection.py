@@ -26,6 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym.evaluation import SwingUpEvaluation, evaluate_swingup
 from nmpc_gym.train.config import SELECT_ON
 from nmpc_gym.train.env_util import make_train_env
@@ -392,12 +393,12 @@ def reselect(
         }
     )
     card.setdefault("algorithm", "DDPG (stable-baselines3)")
-    (dst / "policy.json").write_text(json.dumps(card, indent=2) + "\n")
+    (dst / "policy.json").write_text(json_dumps(card) + "\n")
     metrics = {
         **card,
         "curve": rows,
         "final_evaluation_episodes": fin.to_dict()["episodes"],
         "final_evaluation_with_lqr_episodes": fin_lqr.to_dict()["episodes"],
     }
-    (dst / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    (dst / "metrics.json").write_text(json_dumps(metrics) + "\n")
     return card

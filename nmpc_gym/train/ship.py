@@ -13,6 +13,8 @@ import re
 import shutil
 from pathlib import Path
 
+from nmpc_gym._json import dumps as json_dumps
+
 __all__ = ["ship_policy"]
 
 
@@ -44,7 +46,7 @@ def ship_policy(run_dir: str | Path, name: str, data_dir: str | Path | None = No
     card = json.loads((run / "policy.json").read_text())
     card["name"] = name
     shutil.copyfile(run / "best_model.zip", dst / f"{name}.zip")
-    (dst / f"{name}.json").write_text(json.dumps(card, indent=2) + "\n")
+    (dst / f"{name}.json").write_text(json_dumps(card) + "\n")
     if (run / "evaluations.csv").exists():
         shutil.copyfile(run / "evaluations.csv", dst / f"{name}.curve.csv")
     return dst / f"{name}.zip"
