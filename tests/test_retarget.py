@@ -25,13 +25,14 @@ from nmpc_gym.train import DDPGConfig, make_train_env
 gym.register_envs(nmpc_gym)
 
 #: The two retargeted robots of the README (``--params``): heavier and longer links with
-#: friction and a 2 N m motor; the thesis' links with a 10x motor (4 N m) and friction.
+#: viscous friction and a 2 N m motor; the thesis' links with a 10x motor (4 N m) and
+#: viscous friction. (Not Coulomb friction: the preset's LQR fails with it, see
+#: :func:`test_lqr_with_coulomb_friction_defect`.)
 HEAVY = {
     "m1": 0.5, "l1": 0.25, "a1": 0.14, "J1": 0.0026, "m2": 0.2, "l2": 0.3, "a2": 0.15,
-    "J2": 0.0015, "b1": 0.005, "b2": 0.002, "fc1": 0.01, "fc2": 0.005, "u_max": 2.0,
-    "dq_max": [6.3, 4.1],
+    "J2": 0.0015, "b1": 0.005, "b2": 0.002, "u_max": 2.0, "dq_max": [6.3, 4.1],
 }  # fmt: skip
-STRONG = {"u_max": 4.0, "b1": 0.001, "b2": 0.0005, "fc1": 0.01, "fc2": 0.003}
+STRONG = {"u_max": 4.0, "b1": 0.005, "b2": 0.002}
 
 
 @pytest.fixture(autouse=True)
@@ -171,10 +172,11 @@ def test_params_flow_to_env_lqr_preset_and_filter(tmp_path):
     env = make_train_env(cfg.env_id, cfg.env_kwargs, lqr_assist=True)
     base = env.unwrapped
     p = base.model.params
-    assert (p.m1, p.l1, p.m2, p.fc1, p.u_max, p.dq_max) == (0.5, 0.25, 0.2, 0.01, 2.0, (6.3, 4.1))
+    assert (p.m1, p.l1, p.m2, p.b1, p.u_max, p.dq_max) == (0.5, 0.25, 0.2, 0.005, 2.0, (6.3, 4.1))
     assert float(base.action_space.high[0]) == 2.0
     np.testing.assert_allclose(base.velocity_scale, velocity_scale_of(p))
     # the dynamics are the heavy robot's (friction included), not the thesis'
+    assert base.model.xdot([0, 0, 1.0, 0], [0.0])[2] < 0  # viscous friction brakes dq1
     x, u = np.array([0.3, -0.2, 1.0, -2.0]), np.array([1.0])
     assert not np.allclose(base.model.xdot(x, u), Pendubot().xdot(x, u))
     # the LQR in the training loop: the heavy robot's, saturated at its 2 N m
@@ -194,6 +196,40 @@ def test_params_flow_to_env_lqr_preset_and_filter(tmp_path):
     assert float(filt.ocp.ubu[0]) == 2.0
     np.testing.assert_allclose(np.abs(filt.ocp.ubx), [6.3, 4.1])
     assert filt.model.params == p
+
+
+def _lqr_catches(params: dict | None, n: int = 20, dt: float = 0.02) -> int:
+    """Starts (uniform in the default switch's entry box) the preset's LQR brings to up-up."""
+    from nmpc_gym.presets import preset_for
+
+    env = PendubotEnv(dt=dt, params=params)
+    lqr = preset_for(env.model).lqr(env.model, dt)
+    rng = np.random.default_rng(0)
+    ok = 0
+    for _ in range(n):
+        env.reset(options={"state": rng.uniform(-1, 1, 4) * [0.1, 0.1, 1.0, 1.0]})
+        for _ in range(round(3.0 / dt)):
+            _, _, term, _, _ = env.step(lqr(env.state).astype(np.float32))
+            if term:
+                break
+        ok += bool(Pendubot.is_upright(env.state, 0.05))
+    return ok
+
+
+def test_lqr_catches_on_the_retargeted_robots():
+    assert _lqr_catches(None) == 20
+    assert _lqr_catches(HEAVY) >= 18  # measured 19/20
+    assert _lqr_catches(STRONG) >= 16  # measured 18/20
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="presets.pendubot.pendubot_lqr linearises the smoothed Coulomb friction "
+    "fc tanh(dq / fc_eps) at dq = 0: a damping fc / fc_eps (0.2 N m s/rad here) that the "
+    "robot has only below 0.05 rad/s; the LQR relies on it and loses the arm",
+)
+def test_lqr_with_coulomb_friction_defect():
+    assert _lqr_catches({**HEAVY, "fc1": 0.01, "fc2": 0.005}) >= 15
 
 
 @pytest.mark.slow
