@@ -137,7 +137,8 @@ class PendubotEnv(ModelEnv):
       :class:`~nmpc_gym.envs.base.ModelEnv`); default ``False``: physical units;
     * ``render_mode``: ``"rgb_array"`` (500x500x3 ``uint8`` frames: both links, the
       dashed goal direction, a torque bar that turns red at saturation and a red
-      border while a velocity limit is exceeded; numpy only) or ``"human"`` (the
+      border while a velocity limit is exceeded, the time, the joint speeds against their
+      limits and the torque as text; numpy only) or ``"human"`` (the
       same frames in a pygame window, ``pip install "nmpc_gym[viz]"``).
 
     ## Info
@@ -354,6 +355,14 @@ class PendubotEnv(ModelEnv):
             y0 + 0.01 * n,
             bar_c,
         )
+        # labels: time, joint speeds against their limits, the torque against its bound
+        ink, red = (40, 40, 40), (200, 30, 30)
+        cv.text((10, 10), f"t = {self._t:.2f} s", ink, scale=2)
+        for k, (v, lim) in enumerate(((x[2], self._dq_max_1), (x[3], self._dq_max_2))):
+            label = f"|dq{k + 1}| {abs(v):4.1f} / {lim:g} rad/s"
+            cv.text((n - 10, 10 + 20 * k), label, red if abs(v) > lim else ink, 2, "right")
+        u_label = f"u = {float(self._last_u[0]):+.2f} n m (bound {self._u_max:g})"
+        cv.text((0.5 * n, y0 - 0.012 * n - 20), u_label, bar_c, scale=2, anchor="center")
         if abs(x[2]) > self._dq_max_1 or abs(x[3]) > self._dq_max_2:
             cv.rect(1, 1, n - 1, n - 1, (220, 30, 30), width=4)
         return cv.image
