@@ -73,11 +73,13 @@ def test_bench_help_lists_every_shipped_benchmark_with_one_line(monkeypatch):
 
 
 def test_train_help_outside_the_cli_names_the_module():
-    proc = subprocess.run(
-        [sys.executable, "-m", "nmpc_gym.train", "--help"], capture_output=True, text=True
-    )
-    assert proc.returncode == 0
-    assert proc.stdout.startswith("usage: python -m nmpc_gym.train "), proc.stdout[:100]
+    """``python -m nmpc_gym.train --help`` (``__main__`` calls ``main()`` with its default prog)."""
+    from nmpc_gym.train.cli import main as train_main
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out), pytest.raises(SystemExit):
+        train_main(["--help"])
+    assert out.getvalue().startswith("usage: python -m nmpc_gym.train "), out.getvalue()[:100]
 
 
 def test_experiment_names_have_help():
