@@ -24,7 +24,8 @@ with the weights (6.6). For each seeded episode the raw policy and the filtered 
 and squared) fly the same scene; writes ``filter.json``, ``filter.csv`` (one row per
 episode: collisions, closest approach, the fraction of steps the filter modified the
 proposal, the filter's loop time per step) and ``filter.png`` (closest approach per
-episode).
+episode); ``filter_<policy>.csv`` grows episode by episode (partial results survive an
+interrupted run).
 """
 
 from __future__ import annotations
@@ -167,6 +168,7 @@ def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[s
             )  # fmt: skip
             r = _episode(f, lambda f=f: f.step(None), seed, steps)
             rows.append({"env": name, "policy": policy, "filter": form, **r})
+        write_rows(opts.out / f"filter_{policy}.csv", rows)  # kept if the run stops early
     env.close()
     return rows
 
