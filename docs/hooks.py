@@ -156,7 +156,7 @@ def experiment_pages() -> dict[str, str]:
     pages["experiments/swingup.md"] = (
         "# Swing-up (thesis ch. 4)\n\n"
         "```bash\nnmpc-gym swingup --episodes 100 --out out/swingup [--video]\n```\n\n"
-        f"{rst_to_md(doc)}\n\n## Figures\n\n{_figures('swingup', 'swingup', 2)}\n"
+        f"{rst_to_md(doc)}\n\n## Figures\n\n{_figures('swingup', 'swingup', 1)}\n"
         f"## Options\n\n```text\n{_help_text(swingup.main, ['--help'])}\n```\n"
     )
     for command, package, chapter in (("crazyflie", crazyflie, 5), ("obstacles", obstacles, 6)):
@@ -167,7 +167,7 @@ def experiment_pages() -> dict[str, str]:
                 f"# {command} {name} (thesis ch. {chapter})\n\n"
                 f"```bash\nnmpc-gym {command} {name} --out results/{command} [--quick]\n```\n\n"
                 f"**What it reproduces:** {rst_to_md(exp.help)}.\n\n"
-                f"{mdoc}\n\n## Figure\n\n{_figures(command, name, 3)}\n"
+                f"{mdoc}\n\n## Figure\n\n{_figures(command, name, 2)}\n"
                 f"Files: `{name}.png`, `{name}.json` (strict JSON), `{name}.csv`. "
                 f"Options: `nmpc-gym {command} --help`; the chapter's overview: "
                 f"`{package.__name__}`.\n"
@@ -220,9 +220,48 @@ def all_pages() -> dict[str, str]:
     return pages
 
 
+_PAGES: dict[str, str] = {}
+
+
+def _title(markdown: str) -> str:
+    first = markdown.split("\n", 1)[0]
+    return first.lstrip("# ").strip().strip("`") if first.startswith("# ") else ""
+
+
+def on_config(config: Any) -> Any:
+    """Generate the pages once and lay out the navigation: home, environments,
+    experiments, benchmarks, API (each section's pages in the package's order)."""
+    _PAGES.clear()
+    _PAGES.update(all_pages())
+
+    def section(prefix: str) -> list[Any]:
+        paths = [p for p in _PAGES if p.startswith(prefix)]
+        paths.sort(key=lambda p: not p.endswith("index.md"))  # the overview first
+        out: list[Any] = []
+        groups: dict[str, list[Any]] = {}
+        for path in paths:
+            parts = path[len(prefix) :].split("/")
+            if len(parts) == 2:  # experiments/<command>/<name>.md
+                groups.setdefault(parts[0], []).append({parts[1][:-3]: path})
+                if len(groups[parts[0]]) == 1:
+                    out.append({parts[0]: groups[parts[0]]})
+            else:
+                out.append({_title(_PAGES[path]) or path: path})
+        return out
+
+    config["nav"] = [
+        {"Home": "index.md"},
+        {"Environments": section("envs/")},
+        {"Experiments": section("experiments/")},
+        {"Benchmarks": "benchmarks.md"},
+        {"API reference": section("api/")},
+    ]
+    return config
+
+
 def on_files(files: Files, config: Any) -> Files:
     """Add the generated pages (mkdocs >= 1.6: ``File.generated``)."""
-    for path, content in all_pages().items():
+    for path, content in (_PAGES or all_pages()).items():
         old = files.get_file_from_path(path)
         if old is not None:
             files.remove(old)

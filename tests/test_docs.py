@@ -71,5 +71,10 @@ def test_mkdocs_build_strict(tmp_path):
     for page in ("index.html", "envs/pendubot-v0/index.html", "experiments/swingup/index.html",
                  "experiments/crazyflie/delay/index.html", "api/envs/index.html"):  # fmt: skip
         assert (site / page).exists(), page
+    shipped = sorted((ROOT / "docs/figures/crazyflie").glob("delay*.png"))
+    if shipped:  # the experiment page shows the shipped figure, and the file is in the site
+        page = (site / "experiments/crazyflie/delay/index.html").read_text()
+        assert 'src="../../../figures/crazyflie/delay.png"' in page
+        assert (site / "figures/crazyflie/delay.png").exists()
     api = (site / "api/envs/index.html").read_text()
     assert "reward_and_done" in api and "check_reset_options" in api  # the documented hooks
