@@ -63,7 +63,7 @@ class CartPoleEnv(ModelEnv):
         return x_down + self.np_random.uniform(-0.05, 0.05, size=4)
 
     def get_obs(self) -> np.ndarray:
-        return self.observation_map(self._measured_state())
+        return self.observation_map(self.measured_state())
 
     def reward_and_done(self, x_prev, u, x) -> tuple[float, bool]:
         un = float(u[0]) / float(self.model.params.u_max)

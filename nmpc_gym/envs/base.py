@@ -498,10 +498,15 @@ class ModelEnv(Rebuildable, gym.Env, ABC):
             raise ValueError(f"{name}.step: expected action of shape ({nu},), got shape {u.shape}")
         return u.astype(np.float64).reshape(nu).tolist()
 
-    def _measured_state(self) -> np.ndarray:
+    def measured_state(self) -> np.ndarray:
+        """The raw state as measured, for :meth:`get_obs`: plus seeded Gaussian noise of
+        ``obs_noise_std`` (from ``np_random``; each call draws anew) if configured, else
+        the env's own state array (read it, do not modify it)."""
         if self._noisy:
             return self._x + self._obs_noise * self.np_random.standard_normal(self.model.nx)
         return self._x
+
+    _measured_state = measured_state  # the name the built-in envs use
 
     def _info(self, saturated: bool, applied: np.ndarray) -> dict[str, Any]:
         info = {
@@ -632,7 +637,7 @@ class ModelEnv(Rebuildable, gym.Env, ABC):
         """The observation of the current state (required hook).
 
         Called at the end of :meth:`reset` and of every :meth:`step`. Compute it from
-        ``self._measured_state()`` (the raw state plus the configured measurement noise)
+        :meth:`measured_state` (the raw state plus the configured measurement noise)
         or, for a noise-free observation, from ``self._x``.
 
         Returns:
