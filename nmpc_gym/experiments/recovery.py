@@ -53,9 +53,11 @@ from nmpc_gym.models.base import wrap_angle
 from nmpc_gym.models.pendubot import Pendubot
 from nmpc_gym.presets.pendubot_swingup import (
     UP_FRACTION,
+    SwingUp,
     SwingUpLibrary,
     fastest_swingup,
     shipped_library,
+    swingup_trajectory,
     tip_height,
     up_mask,
 )
@@ -169,9 +171,11 @@ def ustar(
         else:
             guesses = []
             if library is not None and library.entries:
-                k, tk, _ = library.nearest(x)
-                if tk == 0.0:
-                    guesses.append(library.entries[k])
+                starts = SwingUpLibrary(
+                    [SwingUp(e.t[:1], e.x[:1], e.u[:1], 0.0, True, "") for e in library.entries], {}
+                )
+                k, _, _ = starts.nearest(x)  # the entry whose start is nearest
+                guesses.append(library.entries[k])
             targets = None
             free = cache.get(json.dumps([pkey, False, np.round(x, 12).tolist()]))
             if velocity_limits and free is not None and free.get("target") is not None:
@@ -189,6 +193,33 @@ def ustar(
                 tol=1e-6,
                 T_guesses=(1.5,),
             )
+            if not r.success and velocity_limits:
+                # homotopy: a slow swing-up inside the limits, then min-time from it
+                T_long = 2.5 * (free["T"] if free is not None and free.get("T") else 1.0) + 0.5
+                tgt = targets[0] if targets else None
+                sm = swingup_trajectory(
+                    model,
+                    x,
+                    T_long,
+                    N=50,
+                    velocity_limits=True,
+                    tol=1e-6,
+                    guess=guesses[0] if guesses else None,
+                    target=tgt,
+                )
+                if sm.success:
+                    r = fastest_swingup(
+                        model,
+                        x,
+                        velocity_limits=True,
+                        guesses=[sm],
+                        targets=[sm.x[-1]],
+                        N=40,
+                        steps=3,
+                        max_iter=300,
+                        tol=1e-6,
+                        T_guesses=(),
+                    )
             t_up = r.t_up if r.success else None
             cache[key] = {
                 "t_up": t_up,

@@ -117,7 +117,9 @@ def _target(x0: np.ndarray) -> np.ndarray:
 def _time_up(
     model: Pendubot, t: np.ndarray, x: np.ndarray, u: np.ndarray, linear: bool
 ) -> float | None:
-    """The time from which the tip stays up, re-simulating ``(t, u)`` at ~2 ms steps."""
+    """The time from which the tip stays up: each interval re-simulated at ~2 ms steps
+    *from its own node* (a chained open-loop re-simulation would drift off the unstable
+    goal by the solver's integration error)."""
     p = model.params
     X = [np.asarray(x[0], dtype=float)]
     T = [0.0]
@@ -125,12 +127,14 @@ def _time_up(
         h = t[k + 1] - t[k]
         n = max(1, math.ceil(h / 0.002 - 1e-9))
         sim = model.simulator(h / n, 1)
-        xk = X[-1]
-        for j in range(n):
+        xk = np.asarray(x[k], dtype=float)
+        for j in range(n - 1):
             uk = u[k] + (u[k + 1] - u[k]) * (j + 0.5) / n if linear else u[k]
             xk = np.array(sim(xk, [uk])[0], dtype=float)
             X.append(xk)
             T.append(t[k] + (j + 1) * h / n)
+        X.append(np.asarray(x[k + 1], dtype=float))
+        T.append(t[k + 1])
     up = up_mask(p, np.array(X))
     if not up[-1]:
         return None
@@ -468,6 +472,7 @@ class SwingUpLibrary:
         slack_time: tuple[float, float] = (1.2, 0.15),
         N: int = 60,
         progress: Callable[[int, int], None] | None = None,
+        base: SwingUpLibrary | None = None,
     ) -> SwingUpLibrary:
         """Compute the library offline: for each start of the grid, :func:`fastest_swingup`
         (without velocity limits: its duration ``T*``) then :func:`swingup_trajectory` of
@@ -480,6 +485,11 @@ class SwingUpLibrary:
             grid: starts per angle (``q1``, ``q2`` in ``[-pi, pi)``).
             velocity_limits, velocity_margin, slack_time, N: as above.
             progress: ``progress(done, total)`` after each start.
+            base: a library of the same robot and grid without velocity limits: its
+                entries (and their ``T_min``) stand in for the minimum-time solves.
+
+        With velocity limits a swing-up needs longer than ``a T* + b``; the duration is
+        then raised (x 1.5, x 2.2) until IPOPT converges.
         """
         model = Pendubot() if model is None else model
         t_wall = time.perf_counter()
@@ -496,6 +506,22 @@ class SwingUpLibrary:
                 continue
             ck = (json.dumps(_params_dict(model), sort_keys=True), tuple(s.tolist()))
             fast = _FAST_CACHE.get(ck)
+            if fast is None and base is not None:
+                for e in base.entries:
+                    if np.allclose(e.x[0], s, atol=1e-9):
+                        fast = SwingUp(
+                            e.t,
+                            e.x,
+                            e.u,
+                            float(e.info.get("T_min", e.T)),
+                            True,
+                            e.status,
+                            e.t_up,
+                            0.0,
+                            {"target": e.x[-1].tolist()},
+                        )
+                        fast.info["guess_T"] = e.T
+                        break
             if fast is None:
                 fast = fastest_swingup(
                     model, s, N=50, steps=3, max_iter=400, tol=1e-6, T_guesses=(1.5, 3.0)
@@ -504,6 +530,18 @@ class SwingUpLibrary:
             if fast.success:
                 T = slack_time[0] * fast.T + slack_time[1]
                 tgt = np.asarray(fast.info["target"])
+                if "guess_T" in fast.info:  # a base entry: its own duration
+                    fast = SwingUp(
+                        fast.t,
+                        fast.x,
+                        fast.u,
+                        fast.info["guess_T"],
+                        True,
+                        fast.status,
+                        fast.t_up,
+                        0.0,
+                        {**fast.info, "T_min": fast.T},
+                    )
                 sm = swingup_trajectory(
                     plan_model,
                     s,
@@ -514,18 +552,20 @@ class SwingUpLibrary:
                     tol=1e-6,
                     target=tgt,
                 )
-                if not sm.success:  # longer, from scratch
+                for scale in (1.5, 2.2):
+                    if sm.success:
+                        break
                     sm = swingup_trajectory(
                         plan_model,
                         s,
-                        1.5 * T,
+                        scale * T,
                         N=N,
                         tol=1e-6,
                         target=tgt,
                         velocity_limits=velocity_limits,
                         guess=fast,
                     )
-                sm.info["T_min"] = fast.T
+                sm.info["T_min"] = fast.info.get("T_min", fast.T)
                 sm.solve_time += fast.solve_time
                 done[i] = sm
                 m_key = tuple(np.round(wrap_angle(-s[:2]), 9))
