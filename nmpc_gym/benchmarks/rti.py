@@ -18,11 +18,18 @@ plus a converged IPOPT solve of the same OCP in the same process as the baseline
 
     nmpc-gym bench rti [--quick] [--compare] [--robust] [--robot ROBOT] [--json PATH]
 
-``--compare`` also runs, in the same process, the engine's pre-issue-9 path on the same
-solver build: the numpy shortcut checks (``c_glue=False``), no Riccati active set
-(``riccati_iters=0``) and the full condensed QP of (2.58) with both slack variables of
-every soft row and every row (``qp_options={"slacks": "columns", "screen": False}``);
-it prints the before/after ratios. ``--robust`` flies the steep Crazyflie step
+``pendubot-ref`` is chapter 4's reference mode as the side-by-side with acados timed it:
+each step loads a reference rollout (the LQR's, from the current state) as stage
+references and initial guess (``set_reference`` + ``init_trajectory``) and runs one RTI,
+all inside the timed step.
+
+``--compare`` also runs, in the same process and interleaved step by step with the
+default: the step before the one-call step (``glue``: ``compiled_step=False``, the
+preparation called and the result built from Python), and the engine's pre-issue-9 path
+on the same solver build (``pre9``): the numpy shortcut checks (``c_glue=False``), no
+Riccati active set (``riccati_iters=0``) and the full condensed QP of (2.58) with both
+slack variables of every soft row and every row (``qp_options={"slacks": "columns",
+"screen": False}``); it prints the before/after ratios. ``--robust`` flies the steep Crazyflie step
 (0, 0, 0.4) -> (1, -1, 1) without the reference clamp for N = 10..50 with the RTI
 robustness options. Multithreaded BLAS ruins the p99 on small matrices: ``nmpc-gym``
 defaults to one thread; with ``python -m`` set ``OMP_NUM_THREADS=1``.
@@ -45,10 +52,11 @@ from nmpc_gym.envs.quadrotor import QuadrotorEnv
 from nmpc_gym.models import Crazyflie, Pendubot
 from nmpc_gym.nmpc import OCP, RTISolver, solve_ocp_ipopt
 from nmpc_gym.presets.crazyflie import crazyflie_ocp
-from nmpc_gym.presets.pendubot import pendubot_ocp
+from nmpc_gym.presets.pendubot import pendubot_lqr, pendubot_ocp
 
 __all__ = [
     "BACKENDS",
+    "GLUE",
     "LEGACY",
     "bench_cartpole",
     "bench_crazyflie",
@@ -74,11 +82,19 @@ LEGACY: dict[str, dict[str, Any]] = {
 }
 
 
+#: RTISolver options of the step before the one-call step (``--compare``): the C glue
+#: of the shortcut and the active set, preparation and result from Python.
+GLUE: dict[str, dict[str, Any]] = {"daqp_condensed": {"compiled_step": False}}
+
+
 def _configs(backends: Sequence[str], compare: bool) -> list[tuple[str, str, dict[str, Any]]]:
-    """``(label, backend, RTISolver kwargs)``: the default, plus the legacy path if ``compare``."""
+    """``(label, backend, RTISolver kwargs)``: the default, plus with ``compare`` the
+    step with Python preparation / result (``glue``) and the pre-issue-9 path (``pre9``)."""
     out = []
     for qp in backends:
         out.append(("new", qp, {}))
+        if compare and qp in GLUE:
+            out.append(("glue", qp, GLUE[qp]))
         if compare and qp in LEGACY:
             out.append(("pre9", qp, LEGACY[qp]))
     return out
@@ -91,55 +107,91 @@ def _stats(vals: Sequence[float]) -> tuple[float, float]:
     return float(np.median(a)), float(np.percentile(a, 99))
 
 
+class _Loop:
+    """One closed loop of a benchmark row: its solver, plant state and step log."""
+
+    def __init__(self, solver: RTISolver, x: np.ndarray) -> None:
+        self.solver, self.x = solver, np.asarray(x, dtype=float).copy()
+        self.tot: list[float] = []
+        self.prep: list[float] = []
+        self.fb: list[float] = []
+        self.qp: list[float] = []
+        self.short: list[float] = []
+        self.cons: list[float] = []
+        self.fails = 0
+        self.paths: dict[str, int] = {}
+        self.last: Any = None
+
+    def step(
+        self,
+        k: int,
+        sim: Callable,
+        ref_fn: Callable[[RTISolver, int], None],
+        load_fn: Callable[[np.ndarray, int], tuple[np.ndarray, ...]] | None = None,
+    ) -> None:
+        solver = self.solver
+        ref_fn(solver, k)
+        if load_fn is not None:  # built untimed, loaded inside the timed step
+            yref, yref_e, X, U = load_fn(self.x, k)
+        t0 = time.perf_counter()
+        if load_fn is not None:
+            solver.set_reference(yref, yref_e)
+            solver.init_trajectory(X, U)
+        r = solver.step(self.x)
+        t = (time.perf_counter() - t0) * 1e6
+        self.last = r
+        self.tot.append(t)
+        path = solver.last_path
+        self.paths[path] = self.paths.get(path, 0) + 1
+        (self.short if path == "shortcut" else self.cons).append(t)
+        self.prep.append(r.time_prep)
+        self.fb.append(r.time_feedback)
+        self.qp.append(r.time_qp)
+        self.fails += r.fallback
+        self.x = np.asarray(sim(self.x, r.u0)[0], dtype=float).reshape(-1).copy()
+
+    def stats(self) -> dict[str, Any]:
+        m, p99 = _stats(self.tot)
+        sm, sp = _stats(self.short)
+        cm, cp = _stats(self.cons)
+        return {
+            "median_us": m,
+            "p99_us": p99,
+            "short_median_us": sm,
+            "short_p99_us": sp,
+            "cons_median_us": cm,
+            "cons_p99_us": cp,
+            "n_short": len(self.short),
+            "n_cons": len(self.cons),
+            "paths": self.paths,
+            "prep_us": _stats(self.prep)[0],
+            "feedback_us": _stats(self.fb)[0],
+            "qp_us": _stats(self.qp)[0],
+            "fallbacks": self.fails,
+            "final_state": self.x.tolist(),
+        }
+
+
 def run_loop(
     solver: RTISolver,
     x: np.ndarray,
     sim: Callable,
     steps: int,
     ref_fn: Callable[[RTISolver, int], None],
+    load_fn: Callable[[np.ndarray, int], tuple[np.ndarray, ...]] | None = None,
 ) -> dict[str, Any]:
     """Close the loop for ``steps`` RTI steps; the step-time statistics in microseconds.
 
     ``short_*`` are the steps solved by the unconstrained Riccati shortcut, ``cons_*``
     the others (an inequality active: Riccati active set or dense QP); for the
-    backends without the shortcut every step counts as ``cons``.
+    backends without the shortcut every step counts as ``cons``. ``load_fn(x, k) ->
+    (yref, yref_e, X, U)`` (optional): references and initial guess built untimed and
+    loaded (``set_reference`` + ``init_trajectory``) inside the timed step.
     """
-    tot, prep, fb, qp, fails = [], [], [], [], 0
-    short, cons = [], []
-    paths: dict[str, int] = {}
+    loop = _Loop(solver, x)
     for k in range(steps):
-        ref_fn(solver, k)
-        t0 = time.perf_counter()
-        r = solver.step(x)
-        t = (time.perf_counter() - t0) * 1e6
-        tot.append(t)
-        path = solver.last_path
-        paths[path] = paths.get(path, 0) + 1
-        (short if path == "shortcut" else cons).append(t)
-        prep.append(r.time_prep)
-        fb.append(r.time_feedback)
-        qp.append(r.time_qp)
-        fails += r.fallback
-        x = np.asarray(sim(x, r.u0)[0], dtype=float).reshape(-1).copy()
-    m, p99 = _stats(tot)
-    sm, sp = _stats(short)
-    cm, cp = _stats(cons)
-    return {
-        "median_us": m,
-        "p99_us": p99,
-        "short_median_us": sm,
-        "short_p99_us": sp,
-        "cons_median_us": cm,
-        "cons_p99_us": cp,
-        "n_short": len(short),
-        "n_cons": len(cons),
-        "paths": paths,
-        "prep_us": _stats(prep)[0],
-        "feedback_us": _stats(fb)[0],
-        "qp_us": _stats(qp)[0],
-        "fallbacks": fails,
-        "final_state": x.tolist(),
-    }
+        loop.step(k, sim, ref_fn, load_fn)
+    return loop.stats()
 
 
 def _run_configs(
@@ -151,13 +203,23 @@ def _run_configs(
     steps: int,
     ref_fn: Callable[[RTISolver, int], None],
     reset: tuple[np.ndarray, np.ndarray] | None = None,
+    load_fn: Callable[[np.ndarray, int], tuple[np.ndarray, ...]] | None = None,
 ) -> list[dict[str, Any]]:
-    out = []
-    for label, qp, kw in cfgs:
+    """Every configuration's closed loop, run in lock-step (one step of each in turn, the
+    order reversed every other step), so load changes hit all rows alike."""
+    loops = []
+    for _, qp, kw in cfgs:
         s = RTISolver(ocp, qp_solver=qp, codegen=True, **kw)
         if reset is not None:
             s.reset(*reset)
-        r = run_loop(s, x0.copy(), sim, steps, ref_fn)
+        loops.append(_Loop(s, x0))
+    for k in range(steps):
+        for loop in loops if k % 2 == 0 else loops[::-1]:
+            loop.step(k, sim, ref_fn, load_fn)
+    out = []
+    for (label, qp, _), loop in zip(cfgs, loops, strict=True):
+        r = loop.stats()
+        s = loop.solver
         r.update(
             robot=case,
             N=ocp.N,
@@ -181,6 +243,25 @@ def bench_pendubot(
     out = _run_configs(
         "pendubot", ocp, _configs(backends, compare), x0, sim, steps, lambda s, k: None
     )
+    # chapter 4's reference mode, as the side-by-side with acados measured it: every step
+    # loads a reference rollout (here of the LQR from the current state) as stage
+    # references and initial guess, then one RTI (all three inside the timed step)
+    lqr = pendubot_lqr(float(np.asarray(ocp.dt).reshape(-1)[0]), model=model)
+    N, nx = ocp.N, ocp.nx
+
+    def load(x: np.ndarray, k: int) -> tuple[np.ndarray, ...]:
+        X = np.empty((N + 1, nx))
+        U = np.empty((N, ocp.nu))
+        X[0] = x
+        for i in range(N):
+            U[i] = lqr(X[i])
+            X[i + 1] = np.asarray(sim(X[i], U[i])[0]).reshape(-1)
+        return np.hstack([X[:N], U]), X[N].copy(), X, U
+
+    out += _run_configs(
+        "pendubot-ref", ocp, _configs(backends, compare), x0, sim, steps, lambda s, k: None,
+        load_fn=load,
+    )  # fmt: skip
     ip = solve_ocp_ipopt(ocp, x0, tol=1e-8)
     for r in out:
         r["ipopt_us"] = ip.time_solve * 1e6
@@ -413,39 +494,50 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
     print(
         "times in microseconds per RTI step (prepare + feedback, from Python); short / cons: "
         "steps solved by the unconstrained Riccati shortcut / the others (an inequality "
-        "active); path pre9: the pre-issue-9 path (--compare); "
+        "active); path glue / pre9: the step before the one-call step / the pre-issue-9 path "
+        "(--compare); "
         "ratio = IPOPT / RTI median"
     )
 
 
 def _print_compare(rows: list[dict[str, Any]]) -> None:
-    """Before/after ratios of the rows run with ``--compare`` (same process, same build)."""
+    """Before/after ratios of the rows run with ``--compare`` (same process, same build,
+    loops interleaved): ``glue`` (before the one-call step) and ``pre9`` against ``new``."""
     new = {(r["robot"], r["N"], r["backend"]): r for r in rows if r["path"] == "new"}
-    pairs = [(new.get((r["robot"], r["N"], r["backend"])), r) for r in rows if r["path"] == "pre9"]
-    if not pairs:
-        return
-    print()
-    hdr = (
-        f"{'robot':14s} {'N':>3s} {'pre9 med':>9s} {'new med':>9s} {'x':>6s} "
-        f"{'pre9 short':>10s} {'new short':>10s} {'x':>6s} {'pre9 cons':>10s} "
-        f"{'new cons':>10s} {'x':>6s}"
-    )
-    print(hdr)
-    print("-" * len(hdr))
-    for a, b in pairs:
-        if a is None:
+    for before in ("glue", "pre9"):
+        pairs = [
+            (new.get((r["robot"], r["N"], r["backend"])), r) for r in rows if r["path"] == before
+        ]
+        if not pairs:
             continue
-
-        def x(key: str, a: dict[str, Any] = a, b: dict[str, Any] = b) -> float:
-            return b[key] / a[key] if a[key] and np.isfinite(a[key]) else float("nan")
-
-        print(
-            f"{a['robot']:14s} {a['N']:3d} {b['median_us']:9.1f} {a['median_us']:9.1f} "
-            f"{x('median_us'):6.2f} {b['short_median_us']:10.1f} {a['short_median_us']:10.1f} "
-            f"{x('short_median_us'):6.2f} {b['cons_median_us']:10.1f} "
-            f"{a['cons_median_us']:10.1f} {x('cons_median_us'):6.2f}"
+        print()
+        hdr = (
+            f"{'robot':14s} {'N':>3s} {before + ' med':>9s} {'new med':>9s} {'x':>6s} "
+            f"{before + ' short':>10s} {'new short':>10s} {'x':>6s} {before + ' cons':>10s} "
+            f"{'new cons':>10s} {'x':>6s}"
         )
-    print("x = pre-issue-9 time / new time (medians, daqp_condensed, same process)")
+        print(hdr)
+        print("-" * len(hdr))
+        for a, b in pairs:
+            if a is None:
+                continue
+
+            def x(key: str, a: dict[str, Any] = a, b: dict[str, Any] = b) -> float:
+                return b[key] / a[key] if a[key] and np.isfinite(a[key]) else float("nan")
+
+            print(
+                f"{a['robot']:14s} {a['N']:3d} {b['median_us']:9.1f} {a['median_us']:9.1f} "
+                f"{x('median_us'):6.2f} {b['short_median_us']:10.1f} "
+                f"{a['short_median_us']:10.1f} {x('short_median_us'):6.2f} "
+                f"{b['cons_median_us']:10.1f} {a['cons_median_us']:10.1f} "
+                f"{x('cons_median_us'):6.2f}"
+            )
+        what = (
+            "the step before the one-call step (Python preparation and result)"
+            if before == "glue"
+            else "the pre-issue-9 path"
+        )
+        print(f"x = {before} time / new time (medians, daqp_condensed, same process): {what}")
 
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:

@@ -658,3 +658,104 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
     for (long j = 0; j < ns2; ++j) s[j] = act[j] ? s[j] : 0.0;
     return sweeps;
 }
+
+/* ---------------------------------------------------------------------------------
+ * One RTI step in one call (issue 9, item 2): preparation + shortcut + step + shift.
+ *
+ * The CasADi-generated preparation function (the compiled stage functions of
+ * nmpc_gym.nmpc.stages, called through its C entry point) writes the stage blocks the
+ * cond_args point at; then the unconstrained Riccati sweep, the shortcut's forward sweep
+ * and checks (shortcut() above), the full step X += dx (X_0 = x0 exactly), U += du,
+ * the result (x, u before the shift, u0 clipped to stage 0's bounds, cost) and the
+ * shift X_k <- X_{k+1}, U_k <- U_{k+1} (last node repeated). Exactly the arithmetic of
+ * RTISolver.prepare + feedback on the shortcut path.
+ */
+#include <time.h>
+
+typedef int (*casadi_fn)(const double **arg, double **res, long long *iw, double *w, int mem);
+
+typedef struct {
+    casadi_fn prep;            /* the generated function and its work arrays */
+    const double **arg;
+    double **res;
+    long long *iw;
+    double *w;
+    long mem;
+    const double *x0;          /* nx */
+    double *X, *U;             /* the iterate: nx (N+1) and nu N, stage after stage */
+    double *dx0, *dx, *du, *rows;
+    const double *lbu, *ubu, *lg, *ug;
+    const double *cost, *cost_e; /* N stage costs, the terminal cost */
+    double *out;               /* (N+1) nx states, N nu inputs, nu u0, 1 cost */
+    double *times;             /* prep_us, qp_us */
+    double tol;
+    long shift;
+} step_args;
+
+/* numpy's pairwise summation (np.sum of a contiguous float64 array), so the cost is
+ * bit-identical to the Python path's self._cost.sum(). */
+static double pairwise_sum(const double *a, long n) {
+    if (n < 8) {
+        double r = 0.0;
+        for (long i = 0; i < n; ++i) r += a[i];
+        return r;
+    }
+    if (n <= 128) {
+        double r[8];
+        for (int j = 0; j < 8; ++j) r[j] = a[j];
+        long i = 8;
+        for (; i < n - (n % 8); i += 8)
+            for (int j = 0; j < 8; ++j) r[j] += a[i + j];
+        double res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]));
+        for (; i < n; ++i) res += a[i];
+        return res;
+    }
+    long n2 = n / 2;
+    n2 -= n2 % 8;
+    return pairwise_sum(a, n2) + pairwise_sum(a + n2, n - n2);
+}
+
+static double now_us(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return ts.tv_sec * 1e6 + ts.tv_nsec * 1e-3;
+}
+
+/* Returns 0: the step is done (out, X, U written); 1: x0 not finite (nothing done);
+ * 2: preparation done, a reduced Hessian not positive definite (condense and solve the
+ * QP); 3: preparation and Riccati done, the unconstrained step violates a bound or row
+ * (dx0, dx, du, rows hold it: try the active set, then the QP); 4: the preparation
+ * function failed. */
+int rti_step(cond_args *a, step_args *s) {
+    const long N = a->N;
+    if (!all_finite(s->x0, NX)) return 1;
+    const double t0 = now_us();
+    if (s->prep(s->arg, s->res, s->iw, s->w, (int)s->mem) != 0) return 4;
+    const int ric = riccati(a);
+    const double t1 = now_us();
+    s->times[0] = t1 - t0;
+    s->times[1] = 0.0;
+    if (ric != 0) return 2;
+    for (int i = 0; i < NX; ++i) s->dx0[i] = s->x0[i] - s->X[i];
+    const int miss = shortcut(a, s->dx0, s->dx, s->du, s->rows, s->lbu, s->ubu, s->U, s->lg,
+                              s->ug, s->tol);
+    s->times[1] = now_us() - t1;
+    if (miss) return 3;
+    const long nX = (N + 1) * NX, nU = N * NU;
+    double *X = s->X, *U = s->U, *out = s->out;
+    for (long i = 0; i < nX; ++i) X[i] += s->dx[i];
+    for (int i = 0; i < NX; ++i) X[i] = s->x0[i]; /* exact after the embedding step */
+    for (long i = 0; i < nU; ++i) U[i] += s->du[i];
+    memcpy(out, X, nX * sizeof(double));
+    memcpy(out + nX, U, nU * sizeof(double));
+    for (int i = 0; i < NU; ++i) {
+        const double u = U[i] > s->lbu[i] ? U[i] : s->lbu[i];
+        out[nX + nU + i] = u < s->ubu[i] ? u : s->ubu[i];
+    }
+    out[nX + nU + NU] = pairwise_sum(s->cost, N) + s->cost_e[0];
+    if (s->shift) {
+        memmove(X, X + NX, N * NX * sizeof(double));
+        if (N > 1) memmove(U, U + NU, (N - 1) * NU * sizeof(double));
+    }
+    return 0;
+}

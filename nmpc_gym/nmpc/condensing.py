@@ -34,11 +34,19 @@ from __future__ import annotations
 
 import ctypes
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["CONDENSED_OUTPUTS", "CCondenser", "NumpyCondenser", "condense_sx", "sx_condensing_ops"]
+__all__ = [
+    "CONDENSED_OUTPUTS",
+    "CCondenser",
+    "CasadiEntry",
+    "NumpyCondenser",
+    "condense_sx",
+    "sx_condensing_ops",
+]
 
 KERNEL_SOURCE = Path(__file__).with_name("condense_kernel.c")
 
@@ -266,6 +274,65 @@ class _CondArgs(ctypes.Structure):
         )
     ] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
     _fields_ += [(n, ctypes.c_void_p) for n in ("wr", "qr", "br", "ufix", "gop", "mu")]
+
+
+class _StepArgs(ctypes.Structure):
+    """``step_args`` of ``rti_step`` in ``condense_kernel.c``."""
+
+    _ptrs = "x0 X U dx0 dx du rows lbu ubu lg ug cost cost_e out times".split()
+    _fields_ = (
+        [(n, ctypes.c_void_p) for n in ("prep", "arg", "res", "iw", "w")]
+        + [("mem", ctypes.c_long)]
+        + [(n, ctypes.c_void_p) for n in _ptrs]
+        + [("tol", ctypes.c_double), ("shift", ctypes.c_long)]
+    )
+
+
+class CasadiEntry:
+    """The C entry point of a CasADi-generated, compiled function, bound to numpy buffers.
+
+    ``casadi.CodeGenerator`` writes ``int name(const double** arg, double** res,
+    casadi_int* iw, double* w, int mem)`` and ``name_work`` (the work sizes); this
+    loads the library with ``ctypes``, allocates the work arrays once and binds the
+    argument / result pointers to ``args`` / ``res`` (the buffers of a
+    :class:`~nmpc_gym._casadi.BufferedFunction` of the same function, so the C kernel
+    evaluates into exactly the arrays the Python path reads).
+
+    Raises:
+        OSError / AttributeError / ValueError: the library or its symbols cannot be
+        used (the caller keeps the Python path).
+    """
+
+    def __init__(self, lib: Path, name: str, args: list[np.ndarray], res: list[np.ndarray]):
+        self._lib = ctypes.CDLL(str(lib))
+        size = getattr(self._lib, f"{name}_casadi_int_size", None)
+        if size is not None:
+            size.restype = ctypes.c_int
+            if int(size()) != 8:
+                raise ValueError("CasadiEntry: casadi_int is not 64-bit")
+        work = getattr(self._lib, f"{name}_work")
+        sz = [ctypes.c_longlong() for _ in range(4)]
+        work.argtypes = [ctypes.c_void_p] * 4
+        work.restype = ctypes.c_int
+        if work(*(ctypes.byref(x) for x in sz)) != 0:
+            raise ValueError(f"CasadiEntry: {name}_work failed")
+        n_arg, n_res, n_iw, n_w = (int(x.value) for x in sz)
+        if n_arg < len(args) or n_res < len(res):
+            raise ValueError("CasadiEntry: argument counts do not match")
+        for a in (*args, *res):
+            if a.dtype != np.float64 or not (a.flags.f_contiguous or a.flags.c_contiguous):
+                raise ValueError("CasadiEntry: buffers must be contiguous float64")
+        self._keep = (args, res)
+        self.arg = (ctypes.c_void_p * max(n_arg, 1))(*(a.ctypes.data for a in args))
+        self.res = (ctypes.c_void_p * max(n_res, 1))(*(r.ctypes.data for r in res))
+        self.iw = np.zeros(max(n_iw, 1), dtype=np.int64)
+        self.w = np.zeros(max(n_w, 1))
+        self.mem = 0
+        checkout = getattr(self._lib, f"{name}_checkout", None)
+        if checkout is not None:
+            checkout.restype = ctypes.c_int
+            self.mem = int(checkout())
+        self.fn = ctypes.cast(getattr(self._lib, name), ctypes.c_void_p).value
 
 
 def _ptr(a: np.ndarray) -> int:
@@ -503,6 +570,62 @@ class CCondenser:
             return int(self._active_set(*aptrs))
         finally:
             a.wr = a.qr = a.br = a.ufix = a.gop = a.mu = None
+
+    def step_pointers(
+        self,
+        entry: CasadiEntry,
+        ptrs: tuple,
+        x0: np.ndarray,
+        X: np.ndarray,
+        U: np.ndarray,
+        lbu: np.ndarray,
+        ubu: np.ndarray,
+        lg: np.ndarray,
+        ug: np.ndarray,
+        cost: np.ndarray,
+        cost_e: np.ndarray,
+        out: np.ndarray,
+        times: np.ndarray,
+        tol: float,
+        shift: bool,
+    ) -> Any:
+        """Bind the arrays of :meth:`rti_step` once (``ptrs`` from :meth:`forward_pointers`).
+
+        ``entry`` is the compiled preparation function writing the bound stage blocks;
+        ``x0`` the state buffer read at each call; ``X`` ``((N+1) nx)`` and ``U`` the
+        iterate (stage after stage); ``out`` receives ``(N+1) nx`` states, ``N nu``
+        inputs, ``u0`` (``nu``) and the cost; ``times`` the preparation and shortcut
+        times [us].
+        """
+        N, nx, nu = self.N, self.nx, self.nu
+        nr = N * self.ng + self.ng_e
+        sizes = ((x0, nx), (X, (N + 1) * nx), (U, N * nu), (lbu, N * nu), (ubu, N * nu),
+                 (lg, nr), (ug, nr), (cost, N), (cost_e, 1),
+                 (out, (N + 1) * nx + N * nu + nu + 1), (times, 2))  # fmt: skip
+        for arr, n in sizes:
+            if arr.size != n:
+                raise ValueError("CCondenser.rti_step: wrong sizes")
+        s = _StepArgs()
+        s.prep, s.arg, s.res = entry.fn, ctypes.addressof(entry.arg), ctypes.addressof(entry.res)
+        s.iw, s.w, s.mem = entry.iw.ctypes.data, entry.w.ctypes.data, entry.mem
+        _, s.dx0, s.dx, s.du, s.rows = ptrs
+        for name, arr in (("x0", x0), ("X", X), ("U", U), ("lbu", lbu), ("ubu", ubu),
+                          ("lg", lg), ("ug", ug), ("cost", cost), ("cost_e", cost_e),
+                          ("out", out), ("times", times)):  # fmt: skip
+            setattr(s, name, _ptr(arr) if arr.size else None)
+        s.tol, s.shift = float(tol), 1 if shift else 0
+        if not hasattr(self, "_rti_step"):
+            self._rti_step = self._lib.rti_step
+            self._rti_step.argtypes = [ctypes.c_void_p, ctypes.c_void_p]
+            self._rti_step.restype = ctypes.c_int
+        self._step_keep = (entry, s, x0, X, U, lbu, ubu, lg, ug, cost, cost_e, out, times)
+        return ctypes.byref(s)
+
+    def rti_step(self, sref: Any) -> int:
+        """One RTI step in one call (``rti_step`` in ``condense_kernel.c``): 0 done,
+        1 ``x0`` not finite, 2 prepared but a reduced Hessian not positive definite,
+        3 prepared, the unconstrained step violates a bound or row, 4 preparation failed."""
+        return int(self._rti_step(self._ref, sref))
 
     def forward(self, ptrs: tuple, use_gain: bool) -> None:
         """``dx_{k+1} = A dx_k + B du_k + c_k``; ``use_gain``: ``du = K dx + kff`` (written)."""

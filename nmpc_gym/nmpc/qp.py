@@ -144,6 +144,7 @@ class DAQPDense:
         call ends; in RTI one or two DAQP solves. An infeasible reduced QP is re-solved
         in full. The modes and rows start from the previous call's (RTI warm start).
         """
+        self._flush_shifts()
         sr = self.soft
         nU = H.shape[0]
         nr = A.shape[0]
@@ -332,25 +333,63 @@ class DAQPDense:
         or ``-1`` (no warm start).
         """
         self._shift_maps = (np.asarray(u_src), np.asarray(row_src), np.asarray(soft_src))
+        self._map_cache: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._pending_shifts = 0
 
     def shift(self) -> None:
-        """Move the warm start one stage forward (call it when the iterate is shifted)."""
-        maps = getattr(self, "_shift_maps", None)
-        if maps is None or self._sense_r is None:
+        """Move the warm start one stage forward (call it when the iterate is shifted).
+
+        Lazy: the shifts are counted and applied at the next :meth:`solve` as one
+        composed index map (identical to shifting one by one), so the RTI steps that
+        never reach the QP (the Riccati paths) pay nothing for it.
+        """
+        if getattr(self, "_shift_maps", None) is None or self._sense_r is None:
             return
-        u_src, r_src, s_src = maps
+        self._pending_shifts = getattr(self, "_pending_shifts", 0) + 1
+
+    def _composed_maps(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The shift maps applied ``k`` times (``u``, rows, soft sides), memoised."""
+        cache = self.__dict__.setdefault("_map_cache", {})
+        if k in cache:
+            return cache[k]
+        u_src, r_src, s_src = self._shift_maps
+        ns = self.soft.n
+        s2 = np.concatenate([s_src, np.where(s_src >= 0, s_src + ns, -1)]) if ns else s_src
+        one = (u_src, r_src, s2)
+        j = max((i for i in cache if i < k), default=1)
+        maps = cache.get(j, one)
+        while j < k:
+            maps = tuple(
+                np.where(m >= 0, src[np.maximum(m, 0)], -1)
+                for m, src in zip(maps, one, strict=True)
+            )
+            j += 1
+            cache[j] = maps
+            if all(np.all(m < 0) for m in maps):  # everything shifted out: a fixed point
+                for i in range(j + 1, k + 1):
+                    cache[i] = maps
+                break
+        cache.setdefault(1, one)
+        return cache[k]
+
+    def _flush_shifts(self) -> None:
+        k = getattr(self, "_pending_shifts", 0)
+        self._pending_shifts = 0
+        if k == 0 or self._sense_r is None:
+            return
+        u_src, r_src, _ = self._shift_maps
         if u_src.size != self._sense_u.size or r_src.size != self._sense_r.size:
             return
-        for arr, src in ((self._sense_u, u_src), (self._sense_r, r_src), (self._rows_prev, r_src)):
+        cu, cr, cs = self._composed_maps(k)
+        for arr, src in ((self._sense_u, cu), (self._sense_r, cr), (self._rows_prev, cr)):
             new = np.where(src >= 0, arr[np.maximum(src, 0)], 0).astype(arr.dtype)
             arr[:] = new
-        ns = self.soft.n
-        if ns:
-            src2 = np.concatenate([s_src, np.where(s_src >= 0, s_src + ns, -1)])
-            self._mode[:] = np.where(src2 >= 0, self._mode[np.maximum(src2, 0)], 0)
+        if self.soft.n:
+            self._mode[:] = np.where(cs >= 0, self._mode[np.maximum(cs, 0)], 0)
 
     def reset(self) -> None:
         """Forget the warm start (active set, row and slack working sets)."""
+        self._pending_shifts = 0
         if self._sense_r is not None:
             self._sense_u[:] = 0
             self._sense_r[:] = 0

@@ -40,9 +40,10 @@ import numpy as np
 from nmpc_gym._casadi import BufferedFunction
 from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_bool, as_finite_float, as_int, as_mapping, as_vector
-from nmpc_gym.nmpc.codegen import compile_function
+from nmpc_gym.nmpc.codegen import compile_function_lib
 from nmpc_gym.nmpc.condensing import (
     CONDENSED_OUTPUTS,
+    CasadiEntry,
     CCondenser,
     NumpyCondenser,
     condense_sx,
@@ -187,6 +188,13 @@ class RTISolver(Rebuildable):
             status) and ``fallback=True``; the new iterate is kept as warm start.
         c_glue: run the shortcut's forward sweep and checks in one compiled call
             (``False``: the numpy checks of before, kept for ``bench rti --compare``).
+        compiled_step: with the compiled preparation and the C kernel
+            (``daqp_condensed``), run a plain RTI step (``sqp_iters=1``, no budget, no
+            line search, no Levenberg-Marquardt) as *one* call into C: the kernel calls
+            the generated preparation function, the Riccati sweep, the shortcut, the
+            step, the result and the shift; only steps that need the active set or the
+            QP continue in Python. Bit-identical to ``False`` (the Python glue of
+            before, kept for ``bench rti --compare``).
 
     Example:
         >>> from nmpc_gym.presets.pendubot import pendubot_ocp
@@ -210,6 +218,7 @@ class RTISolver(Rebuildable):
         line_search: bool = False,
         time_budget_us: float | None = None,
         c_glue: bool = True,
+        compiled_step: bool = True,
     ) -> None:
         # issue 14: argument types first (TypeError), before anything is built
         for key, val in (("qp_solver", qp_solver), ("condensing", condensing)):
@@ -232,6 +241,7 @@ class RTISolver(Rebuildable):
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
         self.c_glue = bool(c_glue)
+        compiled_step = as_bool("compiled_step", compiled_step, where="RTISolver")
         self.levenberg_marquardt = float(levenberg_marquardt)
         if not (math.isfinite(self.levenberg_marquardt) and self.levenberg_marquardt >= 0):
             raise ValueError(
@@ -281,8 +291,9 @@ class RTISolver(Rebuildable):
         prep = build_prep(ocp, condenser)
         self.compile_time = 0.0
         self.compiled = False
+        prep_name, prep_lib = prep.name(), None
         if codegen:
-            prep, self.compile_time, self.compiled = compile_function(prep)
+            prep, self.compile_time, self.compiled, prep_lib = compile_function_lib(prep)
         self._prep = BufferedFunction(prep)
         names = list(PREP_OUTPUTS) + (list(CONDENSED_OUTPUTS) if condenser is not None else [])
         out = dict(zip(names, self._prep.res, strict=True))
@@ -477,6 +488,35 @@ class RTISolver(Rebuildable):
         #: "riccati_active_set", "qp" (dense condensed QP) or "none"
         self.last_path = "none"
 
+        # -- one compiled call per RTI step (issue 9): the C kernel calls the generated
+        # preparation function itself, then Riccati, shortcut, step and shift
+        self._sref: Any = None
+        self._skip_shortcut = False
+        if self._fast and prep_lib is not None and self.c_glue and compiled_step:
+            try:
+                entry = CasadiEntry(prep_lib, prep_name, self._prep.args, self._prep.res)
+                self._x0buf = np.zeros(nx)
+                self._step_out = np.zeros((N + 1) * nx + nU + nu + 1)
+                self._step_times = np.zeros(2)
+                self._sref = self._cc.step_pointers(
+                    entry, self._fwd, self._x0buf, self._X_flat, self._U_flat,
+                    self._lbu_flat, self._ubu_flat, self._lg, self._ug,
+                    self._cost.reshape(-1), self._cost_e.reshape(-1), self._step_out,
+                    self._step_times, FAST_TOL, self.shift,
+                )  # fmt: skip
+                self._sref_shift = self.shift
+            except (OSError, AttributeError, ValueError) as exc:
+                warnings.warn(
+                    f"nmpc_gym: one-call RTI step unusable ({exc}); using the Python glue",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
+                self._sref = None
+        self._zero_slacks = np.zeros((N + 1, self._ns_max))
+        self._zero_slacks.flags.writeable = False
+        nX = (N + 1) * nx
+        self._out_slices = (slice(nX + nU, nX + nU + nu), nX, nU)
+
         self._prepared = False
         self._initialized = False
         self._time_prep = 0.0
@@ -517,6 +557,7 @@ class RTISolver(Rebuildable):
         self._backend.reset()
         self._fast_miss = True
         self._cond_ready = False
+        self._skip_shortcut = False
         self.last_path = "none"
 
     def init_trajectory(self, X: Any, U: Any) -> None:
@@ -720,9 +761,23 @@ class RTISolver(Rebuildable):
         if type(x0) is not np.ndarray or x0.dtype != np.float64:  # issue 14: types
             x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.step")
         x0a = _as_state(x0, self.nx)
+        budget = self.time_budget_us
+        if (
+            self._sref is not None
+            and self._initialized
+            and not self._fast_miss
+            and self.sqp_iters == 1
+            and budget is None
+            and not self.levenberg_marquardt
+            and not self.line_search
+            and self.c_glue
+            and self.shift == self._sref_shift
+        ):
+            res = self._step_compiled(x0a, t0)
+            if res is not None:
+                return res
         if not self._initialized and np.all(np.isfinite(x0a)):
             self.reset(x0a)
-        budget = self.time_budget_us
         if self.sqp_iters == 1 and budget is None:  # the thesis' RTI (Algorithm 1)
             tp = self.prepare()
             res = self.feedback(x0a)
@@ -730,6 +785,63 @@ class RTISolver(Rebuildable):
             res.time_total = (time.perf_counter() - t0) * 1e6
             return res
         return self._step_budgeted(x0a, t0, budget)
+
+    def _step_compiled(self, x0: np.ndarray, t0: float) -> RTIResult | None:
+        """The thesis' RTI step as one call into the C kernel (``rti_step``).
+
+        Preparation (the compiled CasADi function, called from C), the Riccati sweep, the
+        shortcut's forward sweep and checks, the full step, the result and the shift: the
+        arithmetic of :meth:`prepare` + :meth:`feedback` on the shortcut path. When the
+        shortcut does not apply, the step continues in Python from where the kernel
+        stopped (Riccati active set / dense QP); ``None``: take the Python path from
+        the start (a non-finite ``x0``, a failed preparation).
+        """
+        cc = self._cc
+        assert cc is not None
+        self._x0buf[:] = x0
+        rc = cc.rti_step(self._sref)
+        times = self._step_times
+        if rc == 0:
+            self._prepared = False
+            self._fast_miss = False
+            self._ric_ok = self._finite = True
+            self._time_prep = float(times[0])
+            self.last_path = "shortcut"
+            if self.shift and self._backend_shift is not None:
+                self._backend_shift()
+            o = self._step_out.copy()
+            iu0, nX, nU = self._out_slices
+            zs = self._zero_slacks
+            tp, tq = float(times[0]), float(times[1])
+            res = RTIResult(
+                u0=o[iu0], x=o[:nX].reshape(self.N + 1, self.nx),
+                u=o[nX : nX + nU].reshape(self.N, self.nu), sl=zs, su=zs,
+                status=RTIStatus.SUCCESS, sqp_iter=1, time_prep=tp, time_qp=tq,
+                cost=float(o[-1]),
+            )  # fmt: skip
+            total = (time.perf_counter() - t0) * 1e6
+            res.time_total, res.time_feedback = total, total - tp
+            return res
+        if rc == 1 or rc == 4:
+            return None
+        # prepared in C: continue as prepare() would have left it
+        self._prepared = True
+        self._time_prep = float(times[0])
+        if rc == 2:  # a reduced Hessian not positive definite: condense for the QP
+            self._ric_ok = False
+            self._finite = cc.condense()
+            self._cond_ready = True
+        else:  # rc == 3: the unconstrained step (in du, dx, rows) violates a bound / row
+            self._ric_ok = True
+            self._finite = True
+            self._cond_ready = False
+            self._skip_shortcut = True
+            self._skip_time = float(times[1])
+        tp = self._time_prep
+        res = self.feedback(x0)
+        res.time_prep = tp
+        res.time_total = (time.perf_counter() - t0) * 1e6
+        return res
 
     def _step_budgeted(self, x0: np.ndarray, t0: float, budget: float | None) -> RTIResult:
         """:meth:`step` with ``sqp_iters`` SQP iterations and the deadline rule."""
@@ -839,7 +951,10 @@ class RTISolver(Rebuildable):
         np.subtract(x0, self._X[:, 0], out=dx0)
         lbdu, ubdu = self._lbdu, self._ubdu
         tqp0 = 0.0
-        if self._ric_ok and self.c_glue:
+        skip, self._skip_shortcut = self._skip_shortcut, False
+        if skip:  # rti_step() tried the shortcut already (its forward sweep is in place)
+            tqp0 = self._skip_time
+        elif self._ric_ok and self.c_glue:
             # forward sweep + every bound / row / finiteness check in one compiled call
             t1 = time.perf_counter()
             if cc.shortcut(self._sfwd):
@@ -1186,13 +1301,16 @@ class RTISolver(Rebuildable):
         return res
 
     def _check_vec(self, name: str, value: Any, n: int, allow_inf: bool = False) -> np.ndarray:
-        try:
-            arr = np.asarray(value, dtype=float).reshape(-1)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"RTISolver: {name} must be numeric, got {value!r}") from exc
+        if type(value) is np.ndarray and value.dtype == np.float64 and value.ndim == 1:
+            arr = value  # the common case: no conversion (validation stays exact)
+        else:
+            try:
+                arr = np.asarray(value, dtype=float).reshape(-1)
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f"RTISolver: {name} must be numeric, got {value!r}") from exc
         if arr.size != n:
             raise ValueError(f"RTISolver: {name} must have length {n}, got shape {np.shape(value)}")
-        if np.any(np.isnan(arr)) or (not allow_inf and not np.all(np.isfinite(arr))):
+        if not np.isfinite(arr).all() and (np.isnan(arr).any() or not allow_inf):
             raise ValueError(f"RTISolver: {name} must be {'not NaN' if allow_inf else 'finite'}")
         return arr
 
@@ -1220,13 +1338,16 @@ def _as_state(x0: Any, nx: int) -> np.ndarray:
 
 
 def _check_array(name: str, value: Any, shape: tuple[int, ...]) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"RTISolver: {name} must be numeric") from exc
+    if type(value) is np.ndarray and value.dtype == np.float64:
+        arr = value  # the common case: no conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"RTISolver: {name} must be numeric") from exc
     if arr.shape != shape:
         raise ValueError(f"RTISolver: {name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise ValueError(f"RTISolver: {name} must be finite")
     return arr
 
