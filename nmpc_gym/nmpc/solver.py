@@ -20,6 +20,13 @@ the condensed QP (2.37) in the ``N nu`` inputs with slack variables only on dema
 (Levenberg-Marquardt, merit line search, several SQP iterations under a time budget,
 the deadline rule of sec. 7.5.4) are off by default: plain RTI as in the thesis.
 
+With the compiled preparation and the C kernel, a plain RTI :meth:`RTISolver.step` whose
+QP the shortcut solves is *one* call into C (``compiled_step``): the kernel calls the
+CasADi-generated preparation through its C entry point, sweeps, checks, steps, shifts
+and writes the result (one copy, handed out as views); only steps that need the active
+set or the QP continue in Python from where the kernel stopped. References and initial
+guesses are validated once, when they are set.
+
 :meth:`RTISolver.solve` iterates prepare/feedback (SQP) to convergence. A failed QP,
 a NaN input or a NaN linearisation never raises: the result then carries the shifted
 previous solution's first input, clipped to the hard input bounds, with
@@ -756,7 +763,13 @@ class RTISolver(Rebuildable):
         return res
 
     def step(self, x0: Any) -> RTIResult:
-        """One RTI: :meth:`prepare` then :meth:`feedback` (times of both in the result)."""
+        """One RTI: :meth:`prepare` then :meth:`feedback` (times of both in the result).
+
+        With ``compiled_step`` (the default where it can be built) the whole step is one
+        call into the C kernel whenever the previous step did not need the QP; the
+        result is the same to the last bit. ``res.sl`` / ``res.su`` of such a step are a
+        shared read-only array of zeros (the shortcut's slacks).
+        """
         t0 = time.perf_counter()
         if type(x0) is not np.ndarray or x0.dtype != np.float64:  # issue 14: types
             x0 = as_vector("x0", x0, self.nx, allow_nan=True, where="RTISolver.step")
