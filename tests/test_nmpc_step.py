@@ -168,3 +168,25 @@ def test_lazy_warm_start_shift_equals_shifting_step_by_step(k):
         np.testing.assert_array_equal(got, want)
         assert got.dtype == want.dtype
     assert qp._pending_shifts == 0
+
+
+def test_a_deep_copy_continues_the_one_call_step_identically():
+    import copy
+
+    model = Pendubot()
+    sim = model.simulator(0.002)
+    s = _solver(pendubot_ocp(model))
+    x = np.array([0.05, -0.02, 0.1, 0.0])
+    for _ in range(5):
+        x = np.asarray(sim(x, s.step(x).u0)[0]).reshape(-1)
+    c = copy.deepcopy(s)
+    assert c._sref is not None and c._sref is not s._sref
+    xa = xb = x
+    for _ in range(20):
+        ra, rb = s.step(xa), c.step(xb)
+        assert s.last_path == c.last_path == "shortcut"
+        np.testing.assert_array_equal(ra.u0, rb.u0)
+        np.testing.assert_array_equal(ra.x, rb.x)
+        xa = np.asarray(sim(xa, ra.u0)[0]).reshape(-1)
+        xb = np.asarray(sim(xb, rb.u0)[0]).reshape(-1)
+    assert not rb.sl.flags.writeable

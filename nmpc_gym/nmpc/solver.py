@@ -211,6 +211,9 @@ class RTISolver(Rebuildable):
         ('success', True)
     """
 
+    #: the shortcut steps' shared read-only zero slacks are rebuilt, never restored
+    _rebuild_transient = ("_zero_slacks",)
+
     def __init__(
         self,
         ocp: OCP,
