@@ -362,6 +362,14 @@ def _check_smooth_step(data, rows):
     assert comp["stable"] and comp["max_overshoot_pct"] < 5.0
 
 
+def _check_delay_degradation(data, rows):
+    """Quick run (tests/test_delay_degradation.py checks it in full): thesis weights
+    crash at 2 periods, the larger input weight flies there."""
+    res = {(r["input_scale"], r["rtt_periods"]): r for r in data["results"]}
+    assert not res[(1.0, 0)]["crashed"] and res[(1.0, 2)]["crashed"]
+    assert not res[(data["alternative_scale"], 2)]["crashed"]
+
+
 CHECKS = {
     "horizons": _check_horizons,
     "solvers": _check_solvers,
@@ -369,6 +377,7 @@ CHECKS = {
     "delay": _check_delay,
     "helix": _check_tracking(0.04),  # measured 0.026 after the 0.3 m entry
     "smooth-step": _check_smooth_step,
+    "delay-degradation": _check_delay_degradation,
 }
 
 

@@ -9,7 +9,8 @@ name). The experiments are listed in :data:`EXPERIMENTS`; each is a module with 
 * :mod:`~.harness` - the env, the closed loop (``simulate``) and its log (``Run``);
 * :mod:`~.report` - tables, files and plot helpers;
 * :mod:`~.horizons`, :mod:`~.solvers`, :mod:`~.lqr_vs_nmpc`, :mod:`~.delay`,
-  :mod:`~.tracking` (helix), :mod:`~.smooth_step` - the experiments;
+  :mod:`~.delay_degradation`, :mod:`~.tracking` (helix), :mod:`~.smooth_step` - the
+  experiments;
 * the metrics are :mod:`nmpc_gym.evaluation.tracking`.
 
 ``--quick`` runs a seconds-long version (short horizons and runs, small steps) used by
@@ -58,6 +59,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         "Fig. 5.6: steps under RTT = 0..4 periods without / with the state predictor, the "
         "RTT at which each becomes unstable, fractional / jittery / online-estimated RTT, "
         "model-plant mismatch",
+    ),
+    "delay-degradation": Experiment(
+        "delay_degradation",
+        "Fig. 5.6 as curves: overshoot / oscillation / status vs RTT without compensation, "
+        "for the thesis weights and larger input weights (the delay margin is the weights')",
     ),
     "helix": Experiment(
         "tracking",
