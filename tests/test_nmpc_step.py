@@ -190,3 +190,31 @@ def test_a_deep_copy_continues_the_one_call_step_identically():
         xa = np.asarray(sim(xa, ra.u0)[0]).reshape(-1)
         xb = np.asarray(sim(xb, rb.u0)[0]).reshape(-1)
     assert not rb.sl.flags.writeable
+
+
+def test_local_feedback_is_the_kernels_riccati_gain_and_predicts_the_step():
+    model = Pendubot()
+    s = _solver(pendubot_ocp(model))
+    x = np.array([0.02, -0.01, 0.05, 0.0])
+    s.reset(np.zeros(4))
+    K, k, A, B = s.local_feedback()
+    assert K.shape == (1, 4) and A.shape == (4, 4) and B.shape == (4, 1)
+    np.testing.assert_allclose(K, s._cc.K[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(k, s._cc.kff[0], rtol=1e-9, atol=1e-12)
+    X0, U0 = s.X, s.U
+    r = s.step(x)  # unconstrained near upright: the QP's first step is the linear law
+    assert s.last_path == "shortcut"
+    np.testing.assert_allclose(r.u[0], U0[0] + K @ (x - X0[0]) + k, rtol=1e-9, atol=1e-12)
+    # A, B: the sensitivities of the first interval's discrete dynamics at the iterate
+    F = s.ocp.discrete_dynamics()
+    dt = float(np.asarray(s.ocp.dt).reshape(-1)[0])
+
+    def f(xv, uv):
+        return np.asarray(F(xv, uv, np.zeros(0), dt)).reshape(-1)
+
+    h = 1e-6
+    A_fd = np.column_stack([(f(X0[0] + h * e, U0[0]) - f(X0[0] - h * e, U0[0])) / (2 * h)
+                            for e in np.eye(4)])  # fmt: skip
+    B_fd = (f(X0[0], U0[0] + h) - f(X0[0], U0[0] - h)) / (2 * h)
+    np.testing.assert_allclose(A, A_fd, atol=1e-6)
+    np.testing.assert_allclose(B[:, 0], B_fd, atol=1e-6)

@@ -958,6 +958,35 @@ class RTISolver(Rebuildable):
         res.time_feedback = res.time_total - tprep
         return res
 
+    def local_feedback(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The unconstrained RTI feedback law at the current iterate (no inequality active).
+
+        Returns ``(K, k, A, B)``: the first input step of the Gauss-Newton QP (2.58)
+        without inequalities is ``du_0 = K dx_0 + k`` (``K (nu, nx)``, Riccati recursion
+        of the stage blocks (2.56)-(2.57)), and ``dx_1 = A dx_0 + B du_0 + c_0`` the
+        linearised first interval. Around an equilibrium iterate this is the RTI's local
+        linear controller, e.g. for a delay-margin analysis of the closed loop.
+        Prepares the iterate first if needed (the iterate itself is not changed).
+        """
+        if not self._prepared:
+            self.prepare()
+        nx = self.nx
+        P, p = self._He.copy(), self._ge.copy()
+        K = k = np.zeros((self.nu, nx))
+        for j in range(self.N - 1, -1, -1):
+            M, H, g = self._M[j], self._H[j], self._g[j]
+            A, B, c = M[:, :nx], M[:, nx : nx + self.nu], M[:, nx + self.nu]
+            y = P @ c + p
+            G = H[nx:, :nx] + B.T @ P @ A
+            D = H[nx:, nx:] + B.T @ P @ B
+            K = -np.linalg.solve(D, G)
+            k = -np.linalg.solve(D, g[nx:] + B.T @ y)
+            P = H[:nx, :nx] + A.T @ P @ A + G.T @ K
+            P = 0.5 * (P + P.T)
+            p = g[:nx] + A.T @ y + G.T @ k
+        M0 = self._M[0]
+        return K, k, M0[:, :nx].copy(), M0[:, nx : nx + self.nu].copy()
+
     # ------------------------------------------------------------------------ internals
     def _qp_step_c(self, x0: np.ndarray) -> tuple[RTIStatus, Any, Any, int, float]:
         """Condensed QP with the C kernel: Riccati shortcut, else condensed DAQP/OSQP."""
