@@ -32,6 +32,11 @@ def check_delay_degradation(data, rows):
     assert data["limits"]["moderate/thesis 5.4.3"]["first_crash_rtt_periods"] == 2
     assert data["limits"]["moderate/input weight x30"]["first_crash_rtt_periods"] is None
     assert data["alternative_scale"] == QUICK_ALTERNATIVE_SCALE
+    # the linearised loop at hover agrees: unstable at 2 periods with the thesis weights
+    rho = data["linear_spectral_radius"]
+    assert rho["thesis 5.4.3"]["2"] > 1.05  # measured 1.135
+    assert rho["input weight x30"]["2"] < 1.0 + 1e-6
+    assert abs(rho["thesis 5.4.3"]["0"] - 1.0) < 1e-6  # the neutral quaternion-norm mode
     by = {(float(r["input_scale"]), float(r["rtt_periods"])): r for r in rows}
     assert by[(1.0, 2.0)]["status"] == "crashed" and by[(1.0, 2.0)]["max_overshoot_pct"] == ""
     for key in ("overshoot_x_pct", "oscillations", "settling_s", "rmse", "input_weight"):

@@ -14,6 +14,10 @@ run: overshoot per axis, oscillations (band crossings), settling time, RMSE, and
 ``stable`` (within 5 cm of the target over the last second), ``not settled`` (flies, but
 not within 5 cm at the end) or ``crashed``.
 
+It also computes the spectral radius of the *linearised* loop at hover with the RTI's
+local feedback (:func:`delayed_spectral_radius`): the same limits follow without any RTI,
+constraint or large-step effect (thesis weights: radius 1.135 at 2 periods).
+
 What it shows (full run, see the README/issue note for the numbers): the stability limit
 moves with the input weight, i.e. with the closed loop's bandwidth: the 5.4.3 weights put
 position (120, 100) far above attitude (1e-3) and roll/pitch rates (1e-5) and the rotor
@@ -41,15 +45,22 @@ from nmpc_gym.experiments.crazyflie.harness import (
     Run,
 )
 from nmpc_gym.experiments.crazyflie.report import LEGEND, Column, figure, finish, table, title
-from nmpc_gym.presets.crazyflie import crazyflie_weights
+from nmpc_gym.models import Crazyflie
+from nmpc_gym.nmpc import RTISolver
+from nmpc_gym.presets.crazyflie import crazyflie_ocp, crazyflie_weights
 
 __all__ = [
     "ALTERNATIVE_SCALE",
     "INPUT_SCALES",
     "QUICK_ALTERNATIVE_SCALE",
+    "delayed_spectral_radius",
     "run",
     "scaled_weights",
 ]
+
+#: Spectral radii up to ``1 + RHO_TOL`` count as stable (the hover linearisation keeps one
+#: neutral mode, the quaternion norm direction, at exactly 1).
+RHO_TOL = 1e-6
 
 #: Factors on the input block of ``W`` (1 = the thesis' 5.4.3 weights).
 INPUT_SCALES = (1.0, 10.0, 30.0, 100.0, 300.0, 1000.0)
@@ -79,6 +90,41 @@ def scaled_weights(scale: float) -> tuple[np.ndarray, np.ndarray]:
     W = W.copy()
     W[nx:, nx:] *= float(scale)
     return W, W_N
+
+
+def delayed_spectral_radius(
+    scale: float, N: int, period: float, delays: tuple[float, ...], codegen: bool = True
+) -> list[float]:
+    """Spectral radius of the linearised closed loop at hover with a loop delay of ``d``
+    periods, per ``d`` in ``delays`` (integers).
+
+    The RTI's local controller at the hover iterate is ``u_k = K x_{k-d}`` (the first
+    stage's Riccati gain of OCP (5.1) with :func:`scaled_weights`,
+    :meth:`~nmpc_gym.nmpc.RTISolver.local_feedback`) acting on ``x_{k+1} = A x_k + B
+    u_k``; the delayed loop is the companion system of ``(x_k, ..., x_{k-d})``. A radius
+    above 1 means the loop diverges from any small perturbation (no RTI, constraint or
+    step size involved).
+    """
+    model = Crazyflie()
+    W, W_N = scaled_weights(scale)
+    ocp = crazyflie_ocp(N=N, dt=period, model=model, W=W, W_e=W_N)
+    solver = RTISolver(ocp, codegen=codegen)
+    x_h, u_h = model.hover()
+    solver.reset(x_h, u_h)
+    K, _, A, B = solver.local_feedback()
+    nx = A.shape[0]
+    out = []
+    for d in delays:
+        if d != int(d):
+            raise ValueError(f"delayed_spectral_radius: integer delays only, got {d}")
+        d = int(d)
+        Z = np.zeros((nx * (d + 1), nx * (d + 1)))
+        Z[:nx, :nx] = A
+        Z[:nx, d * nx :] += B @ K
+        for i in range(1, d + 1):
+            Z[i * nx : (i + 1) * nx, (i - 1) * nx : i * nx] = np.eye(nx)
+        out.append(float(np.abs(np.linalg.eigvals(Z)).max()))
+    return out
 
 
 def _label(scale: float) -> str:
@@ -135,6 +181,16 @@ def run(opts: Options) -> dict[str, Any]:
         rec["status"] = _status(rec)
         results.append(rec)
 
+    linear = {
+        _label(w): dict(
+            zip(
+                [f"{d:g}" for d in rtts],
+                delayed_spectral_radius(w, N, opts.period, rtts, opts.codegen),
+                strict=True,
+            )
+        )
+        for w in scales["moderate"]
+    }
     limits = {}
     for step in steps:
         for scale in scales[step]:
@@ -146,10 +202,21 @@ def run(opts: Options) -> dict[str, Any]:
                 for r in mine
                 if not r["crashed"] and (first is None or r["rtt_periods"] < first)
             ]
+            rho = linear.get(_label(scale), {})
+            lin = [float(d) for d, v in rho.items() if v > 1.0 + RHO_TOL]
             limits[f"{step}/{_label(scale)}"] = {
                 "first_crash_rtt_periods": first,
                 "largest_rtt_flown_periods": max(ok) if ok else None,
                 "stable_rtt_periods": [r["rtt_periods"] for r in mine if r["stable"]],
+                "linear_first_unstable_rtt_periods": min(lin) if lin else None,
+                "linear_largest_stable_rtt_periods": max(
+                    (
+                        float(d)
+                        for d, v in rho.items()
+                        if v <= 1.0 + RHO_TOL and (not lin or float(d) < min(lin))
+                    ),
+                    default=None,
+                ),
             }
     rows = [
         {
@@ -185,7 +252,10 @@ def run(opts: Options) -> dict[str, Any]:
             + ("" if first is not None else ", no crash")
             + f" (periods; scanned {', '.join(f'{x:g}' for x in rtts)})"
         )
-    fig = _figure(steps, scales, rtts, runs, results, alt, N)
+    lines.append("linearised loop at hover, spectral radius per RTT [periods] (> 1: unstable):")
+    for k, v in linear.items():
+        lines.append(f"  {k:20s} " + "  ".join(f"{d}: {r:.3f}" for d, r in v.items()))
+    fig = _figure(steps, scales, rtts, runs, results, alt, N, limits)
     return finish(
         opts,
         "delay-degradation",
@@ -198,6 +268,7 @@ def run(opts: Options) -> dict[str, Any]:
             "alternative_scale": alt,
             "results": results,
             "limits": limits,
+            "linear_spectral_radius": linear,
         },
         fig,
         rows,
@@ -217,6 +288,7 @@ def _figure(
     results: list[dict[str, Any]],
     alt: float,
     N: int,
+    limits: dict[str, Any],
 ) -> Any:
     """(a, b) the step's x(t) per RTT for the thesis weights / the alternative; (c) maximum
     overshoot and (d) oscillations over the RTT per weight set; (e) the status per weight
@@ -282,7 +354,7 @@ def _figure(
         title(ax, f"({letter}) {name} vs RTT, {show} step (x at the top: crashed)")
     axes[0, 1].set_ylim(axes[0, 0].get_ylim())
     _stability_map(axes[0, 2], steps, scales, rtts, results)
-    _limits_bar(axes[1, 2], scales, rtts, results)
+    _limits_bar(axes[1, 2], scales, rtts, results, limits)
     return fig
 
 
@@ -318,7 +390,7 @@ def _stability_map(ax: Any, steps, scales, rtts, results) -> None:
     title(ax, "(e) green stable, yellow not settled, red crashed\n(cells: max. overshoot)")
 
 
-def _limits_bar(ax: Any, scales, rtts, results) -> None:
+def _limits_bar(ax: Any, scales, rtts, results, limits) -> None:
     """(f) the largest RTT flown without a crash per weight set (moderate step), with the
     response at RTT 0: the delay margin is bought with a slower, less damped response."""
     show = "moderate"
@@ -338,16 +410,20 @@ def _limits_bar(ax: Any, scales, rtts, results) -> None:
         else:
             st = r0["settling_s"]
             notes.append(
-                f"RTT 0: overshoot {r0['max_overshoot_pct']:.0f} %, "
-                + (f"settles in {st:.1f} s" if st is not None else "not settled")
+                f"RTT 0: {r0['max_overshoot_pct']:.0f} %, "
+                + (f"settles {st:.1f} s" if st is not None else "not settled")
             )
-    ax.barh(pos, ys, color="#6fa8dc")
-    ax.set_yticks(pos, labels, fontsize=8)
-    ax.set_ylabel("input weight")
-    ax.set_xlabel("largest RTT flown without a crash [periods]")
-    ax.set_xlim(0, max(rtts) * 2.2)
+    ax.barh(pos, ys, color="#6fa8dc", label="closed loop: largest RTT flown")
+    key = "linear_largest_stable_rtt_periods"
+    lin = [limits[f"{show}/{_label(w)}"][key] for w in scales[show]]
+    lp = [(p, v) for p, v in zip(pos, lin, strict=True) if v is not None]
+    if lp:
+        ax.plot([v for _, v in lp], [p for p, _ in lp], "k|", ms=16, mew=2.5,
+                label="linearised at hover: largest stable RTT")  # fmt: skip
+    ax.legend(**{**LEGEND, "fontsize": 7}, loc="lower right")
+    ax.set_yticks(pos, [f"{lab}\n{n}" for lab, n in zip(labels, notes, strict=True)], fontsize=7)
+    ax.set_xlabel("largest RTT without a crash [periods]")
+    ax.set_xlim(0, max(rtts) + 0.5)
     ax.set_xticks(list(rtts))
     ax.grid(alpha=0.3, axis="x")
-    for p, y, note in zip(pos, ys, notes, strict=True):
-        ax.text(y + 0.15, p, note, va="center", fontsize=7, clip_on=True)
     title(ax, f"(f) delay margin vs the response, {show} step")
