@@ -201,6 +201,8 @@ class ModelVectorEnv(VectorEnv):
                 a.reshape(-1, n, order="F") for a in self._sim.args
             )
             self._sim_res = [r.reshape(-1, n, order="F") for r in self._sim.res]
+            # the batch state lives in the simulator's input buffer: (n, nx) C-order view
+            self._x = self._sim_x.T
             self._sim_p[:] = e0.plant_p[:, None]
 
     # ------------------------------------------------------------------ hooks
@@ -304,7 +306,6 @@ class ModelVectorEnv(VectorEnv):
             )
         applied = np.minimum(np.maximum(u, self._lo), self._hi)
         saturated = (applied != u).any(axis=1)
-        self._sim_x[:] = self._x.T
         self._sim_u[:] = applied.T
         self._sim.eval()
         res = self._sim_res
@@ -321,9 +322,9 @@ class ModelVectorEnv(VectorEnv):
                     f"t = {self._t[i] + self.dt:.6g} s; the episode is terminated and the last "
                     "valid state kept (info['nonfinite_state'] / info['state_out_of_range'])"
                 )
-            np.copyto(self._x, x_new, where=~invalid[:, None])
+            np.copyto(self._sim_x, res[0], where=~invalid[None, :])
         else:
-            self._x[:] = x_new
+            self._sim_x[:] = res[0]
         self._t += self.dt
         extras = [r[0] for r in res[2:]]
         reward, terminated = self._reward_done(self._x, applied, extras, invalid)
@@ -494,10 +495,9 @@ class PendubotVectorEnv(ModelVectorEnv):
     def _observe(self, x: np.ndarray) -> np.ndarray:
         out = np.empty((self.num_envs, 6))
         vm = self._vel_max
-        out[:, 0] = np.cos(x[:, 0])
-        out[:, 1] = np.sin(x[:, 0])
-        out[:, 2] = np.cos(x[:, 1])
-        out[:, 3] = np.sin(x[:, 1])
+        q = x[:, 0:2]
+        out[:, 0:4:2] = np.cos(q)
+        out[:, 1:4:2] = np.sin(q)
         v = x[:, 2:4]
         out[:, 4:6] = np.where((-vm <= v) & (v <= vm), v, np.copysign(vm, v))
         return out.astype(np.float32)
