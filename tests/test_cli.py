@@ -16,16 +16,26 @@ from nmpc_gym._json import dumps, jsonable
 from nmpc_gym.benchmarks import BENCHMARKS
 from nmpc_gym.cli import main
 
+
+def _subcommands() -> list[str]:
+    """The subcommands of ``nmpc-gym``, read from its parser (new ones are checked too)."""
+    shown: list[argparse.ArgumentParser] = []
+    original = argparse.ArgumentParser.print_help
+    try:
+        argparse.ArgumentParser.print_help = lambda self, file=None: shown.append(self)
+        with contextlib.suppress(SystemExit):
+            main(["--help"])
+    finally:
+        argparse.ArgumentParser.print_help = original
+    (sub,) = [a for a in shown[0]._actions if isinstance(a, argparse._SubParsersAction)]
+    return list(sub.choices)
+
+
 #: every command line of the package that has a --help
 COMMANDS = [
     [],
-    ["demo"],
-    ["swingup"],
-    ["crazyflie"],
-    ["obstacles"],
-    ["bench"],
+    *([name] for name in _subcommands()),
     *(["bench", name] for name in BENCHMARKS),
-    ["train"],
     *(["train", sub] for sub in ("ddpg", "ship", "select", "plot")),
 ]
 

@@ -589,7 +589,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=1, help="number of seeded runs")
     p.add_argument("--duration", type=float, default=60.0, help="run length [s]")
     p.add_argument("--resets", type=int, default=15, help="resets per run")
-    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    p.add_argument(
+        "--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS,
+        help="controllers to compare (default: all)",
+    )  # fmt: skip
     p.add_argument("--no-filter", action="store_true", help="only the controllers alone")
     p.add_argument(
         "--params",

@@ -250,7 +250,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-assist", action="store_true", help="no blending: lambda fixed near 1")
     p.add_argument("--record", default="pilot_session.npz", help="session file (%(default)s)")
     p.add_argument("--steps", type=int, default=None, help="end after N steps (default: 21 s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="reset seed of the episode")
     p.add_argument("--no-codegen", action="store_true", help="CasADi VM instead of compiled C")
 
 
