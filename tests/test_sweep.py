@@ -235,3 +235,23 @@ def test_command_lists_cells_and_rejects_bad_input(tmp_path: Path, capsys) -> No
         run_sweep(parse_config(_smoke()), tmp_path, backend="slurm")
     with pytest.raises(ValueError, match="jobs"):
         run_sweep(parse_config(_smoke()), tmp_path, jobs=0)
+
+
+def test_crazyflie_tracking_cells(tmp_path: Path) -> None:
+    doc = {
+        "seeds": [0],
+        "experiments": [
+            {
+                "experiment": "crazyflie-tracking",
+                "common": {"duration": 1.5, "hold": 0.3, "N": 10},
+                "grid": {"compensate": [True, False]},
+            }
+        ],
+    }
+    res = run_sweep(parse_config(doc), tmp_path, jobs=1, show_progress=False)
+    by = {r["config"]: r for r in res.rows}
+    assert res.failed == 0
+    # sec. 5.5.5 at RTT = 60 ms: the predictor keeps it flying, without it the NMPC flips it
+    assert by["compensate=true"]["crashed"] is False
+    assert by["compensate=true"]["rmse_after_1s"] < 0.1
+    assert by["compensate=false"]["crashed"] is True
