@@ -226,12 +226,12 @@ def fig_rotors(opts: Options, runs: dict[str, list[Run]]) -> None:
         for i in range(4):
             ax.plot(r.t, r.omega[:, i], lw=0.8, label=f"Omega_{i + 1}")
         ax.axhline(om_max, color="k", ls="--", lw=1.0, label=f"bound {om_max} kHz")
-        ax.set_ylim(0.0, om_max * 1.25)
+        ax.set_ylim(0.0, om_max * 1.35)
         ax.set_title(f"{p} (seed {r.seed})")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("propeller speed [kHz]")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=5, loc="upper center")
+        ax.legend(fontsize=7, ncol=3, loc="upper center", framealpha=0.9)
     tag = "_".join(pilots) if len(pilots) == 1 else "both"
     save_figure(fig, opts.out / f"fig7_8_rotor_speeds_{tag}.png")
 
@@ -276,8 +276,10 @@ def run_nb_sweep(opts: Options) -> dict[str, Any]:
     data = {"n_b": list(nbs), "runs_per_n_b": n_runs, "rows": rows, "env": environment_info()}
     write_json(opts.out / "nb-sweep.json", data)
     write_rows(opts.out / "nb-sweep.csv", rows)
-    keys = ("pilot", "n_b", "solve_median_us", "solve_mean_us", "solve_p99_us", "cpu_median_us",
-            "cpu_p99_us", "mean_lambda", "max_distance", "fallbacks")  # fmt: skip
+    keys = (
+        "pilot", "n_b", "solve_median_us", "solve_mean_us", "solve_p99_us", "cpu_median_us",
+        "cpu_p99_us", "mean_lambda", "max_distance", "collisions", "late_steps", "fallbacks",
+    )  # fmt: skip
     print("| " + " | ".join(keys) + " |")
     print("|" + "---|" * len(keys))
     for row in rows:
