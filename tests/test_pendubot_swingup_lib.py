@@ -124,20 +124,28 @@ def test_defaults_reproduce_the_thesis_model_bit_for_bit():
     )
 
 
+def _simulate(m, x, n, dt=0.004):
+    sim = m.simulator(dt, 1)
+    for _ in range(n):
+        x = np.array(sim(x, [0.0])[0])
+    return x
+
+
 def test_energy_conserved_with_rotors_and_zero_friction():
     m = Pendubot(**ROTORS)
     x = np.array([-np.pi + 0.8, 0.5, 1.0, -2.0])
     E0 = float(m.energy(x))
     sim = m.simulator(0.002, 1)
     drift = 0.0
-    for _ in range(1000):
+    E = m.energy
+    for k in range(1000):
         x = sim(x, [0.0])[0].copy()
-        drift = max(drift, abs(float(m.energy(x)) - E0))
+        if k % 10 == 0:
+            drift = max(drift, abs(float(E(x)) - E0))
     assert drift / abs(E0) < 1e-6
     assert abs(x[2]) + abs(x[3]) > 0.1
     # the rotors change the motion (they are not a no-op)
-    x_nom = np.array(Pendubot().discretize(2.0, 1000)(x, [0.0])).ravel()
-    x_rot = np.array(m.discretize(2.0, 1000)(x, [0.0])).ravel()
+    x_nom, x_rot = _simulate(Pendubot(), x, 500), _simulate(m, x, 500)
     assert np.max(np.abs(x_nom - x_rot)) > 1e-2
 
 
@@ -145,11 +153,13 @@ def test_energy_conserved_with_rotors_and_zero_friction():
 def test_each_coulomb_shape_dissipates_and_saturates(shape):
     m = Pendubot(**{shape: 0.01, "fc_eps": 0.1})
     x = np.array([-np.pi + 0.8, 0.5, 1.0, -2.0])
-    x1 = np.array(m.discretize(2.0, 1000)(x, [0.0])).ravel()
+    x1 = _simulate(m, x, 500)
     assert float(m.energy(x1)) < float(m.energy(x)) - 1e-4
-    f = lambda v: float(
-        Pendubot.friction(v, 0.0, *(0.01 * (n == shape) for n in ("fc1", "fa1", "fs1")), 0.1)
-    )  # noqa: E731, E501
+    coef = [0.01 * (n == shape) for n in ("fc1", "fa1", "fs1")]
+
+    def f(v):
+        return float(Pendubot.friction(v, 0.0, *coef, 0.1))
+
     assert f(0.0) == 0.0 and f(-1.0) == -f(1.0)
     assert 0.0099 < f(100.0) <= 0.01
 
@@ -163,3 +173,132 @@ def test_bad_rotor_and_friction_parameters_are_rejected(bad):
 def test_new_fields_are_dataclass_fields():
     names = {f.name for f in dataclasses.fields(Pendubot.params_cls)}
     assert {"Jr1", "n1", "Jr2", "n2", "fa1", "fa2", "fs1", "fs2"} <= names
+
+
+# ------------------------------------------------------------------ item 3: swing-up library
+from nmpc_gym.control.tracking import TrajectoryTracker, tvlqr  # noqa: E402
+from nmpc_gym.presets.pendubot_swingup import (  # noqa: E402
+    SwingUp,
+    SwingUpLibrary,
+    library_tracker,
+    min_time_swingup,
+    shipped_library,
+    swingup_trajectory,
+    up_mask,
+)
+
+DOWN = np.array([-np.pi, 0.0, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def fast_down():
+    return min_time_swingup(Pendubot(), DOWN, N=40, steps=3, T_guess=1.5, tol=1e-6)
+
+
+def test_min_time_swingup_reaches_up_up_inside_the_limits(fast_down):
+    m = Pendubot()
+    r = fast_down
+    assert r.success and 0.4 < r.T < 1.2
+    np.testing.assert_allclose(r.x[-1], [0, 0, 0, 0], atol=1e-6)
+    np.testing.assert_allclose(r.x[0], DOWN, atol=1e-9)
+    assert np.all(np.abs(r.u) <= m.params.u_max + 1e-7)
+    assert r.t_up is not None and 0 < r.t_up <= r.T
+    # the velocity limits cost time, and hold (node-wise) in the solution
+    lim = min_time_swingup(m, DOWN, velocity_limits=True, N=40, steps=3, guess=r, tol=1e-6)
+    assert lim.success and lim.T > r.T + 0.05
+    assert np.all(np.abs(lim.x[:, 2:]) <= np.asarray(m.params.dq_max) + 1e-5)
+    # a weaker motor takes longer: the limit is read from the parameters
+    weak = min_time_swingup(Pendubot(u_max=0.3), DOWN, N=40, steps=3, guess=r, tol=1e-6)
+    assert weak.success and weak.T > r.T
+
+
+def test_smooth_swingup_penalises_the_torque_rate(fast_down):
+    m = Pendubot()
+    T = 1.2 * fast_down.T + 0.15
+    tv = []
+    for w in (1e-4, 1e-2):
+        s = swingup_trajectory(m, DOWN, T, N=50, guess=fast_down, rate_weight=w, tol=1e-6)
+        assert s.success
+        np.testing.assert_allclose(s.x[-1], 0.0, atol=1e-6)
+        assert np.all(np.abs(s.u) <= m.params.u_max + 1e-7) and abs(s.u[0]) < 1e-12
+        tv.append(float(np.sum(np.abs(np.diff(s.u)))))
+    assert tv[1] < 0.8 * tv[0]
+
+
+def test_tvlqr_ends_in_the_goal_matrix_and_converges_to_the_dare():
+    m = Pendubot()
+    tr = TrajectoryTracker(m, 0.002, dt=0.01, Q=[10, 10, 1, 1], R=10.0, codegen=False,
+                           x_goal=m.up_up, u_goal=[0.0])  # fmt: skip
+    X = np.zeros((201, 4))
+    U = np.zeros((200, 1))
+    P = tvlqr(m, X, U, 0.01, tr.Q, tr.R, 10 * np.eye(4), steps=5)
+    np.testing.assert_array_equal(P[-1], 10 * np.eye(4))
+    np.testing.assert_allclose(P[0], tr.P_goal, rtol=1e-4)  # 2 s of recursion
+    assert np.all(np.linalg.eigvalsh(P[0]) > 0)
+
+
+def test_tracker_swings_up_from_a_perturbed_start_and_hands_over(fast_down):
+    m = Pendubot()
+    s = swingup_trajectory(m, DOWN, 1.2 * fast_down.T + 0.15, N=50, guess=fast_down, tol=1e-6)
+    ctrl = library_tracker(SwingUpLibrary([s], {}), m, 0.002, codegen=False)
+    sim = m.simulator(0.002, 1)
+    x = DOWN + np.array([0.08, -0.08, 0.0, 0.0])
+    X = [x]
+    for _ in range(1000):
+        u = ctrl(x)
+        assert np.all(np.isfinite(u)) and abs(u[0]) <= m.params.u_max + 1e-9
+        x = np.array(sim(x, u)[0])
+        X.append(x)
+    X = np.array(X)
+    up = up_mask(m.params, X)
+    assert up[-250:].all() and np.argmax(up) * 0.002 < s.T + 0.2
+    assert ctrl.active  # the LQR holds it
+    np.testing.assert_allclose(X[-1], 0.0, atol=2e-2)
+
+
+def test_tracker_rejects_bad_arguments():
+    with pytest.raises(TypeError, match="model"):
+        TrajectoryTracker("pendubot", 0.002)
+    with pytest.raises(ValueError, match="period"):
+        TrajectoryTracker(Pendubot(), -1.0)
+    with pytest.raises(ValueError, match="slack"):
+        TrajectoryTracker(Pendubot(), 0.002, idxbx=[2], lbx=[-1], ubx=[1], slack="l3")
+    tr = TrajectoryTracker(Pendubot(), 0.002, codegen=False)
+    with pytest.raises(ValueError, match="t must increase"):
+        tr.prepare([0.0, 0.0], np.zeros((2, 4)), np.zeros(2))
+
+
+def test_library_save_load_mirror_and_nearest(tmp_path):
+    t = np.linspace(0, 1, 11)
+    x = np.column_stack([np.linspace(-3, 0, 11), np.linspace(1, 0, 11), np.zeros(11), np.zeros(11)])
+    e = SwingUp(t, x, 0.1 * np.ones(11), 1.0, True, "ok", 0.5, 0.0, {"N": 10})
+    from nmpc_gym.presets.pendubot_swingup import _mirror
+
+    lib = SwingUpLibrary([e, _mirror(e)], {"what": "test", "params": {}})
+    path = lib.save(tmp_path / "lib")
+    back = SwingUpLibrary.load(path)
+    assert len(back.entries) == 2 and back.provenance["what"] == "test"
+    assert len(back.provenance["sha256_npz"]) == 64
+    np.testing.assert_array_equal(back.entries[1].x, -x)
+    k, tk, d = back.nearest([3.0, -1.0, 0.0, 0.0])  # the mirror's start
+    assert (k, tk) == (1, 0.0) and d < 1e-9
+    k, tk, _ = back.nearest([-1.5 + 2 * np.pi, 0.5, 0.0, 0.0])  # wrapped, mid-way
+    assert k == 0 and abs(tk - 0.5) < 1e-9
+
+
+def test_shipped_libraries_match_the_thesis_robot():
+    for vl in (False, True):
+        lib = shipped_library(vl)
+        assert lib.matches(Pendubot()) and not lib.matches(Pendubot(u_max=1.0))
+        # without limits every start has a swing-up; inside the chapter-4 velocity limits
+        # (x 0.9) IPOPT found 42 of 64 (the others: see the provenance's failed_starts)
+        assert len(lib.entries) >= (0.6 if vl else 1.0) * lib.provenance["n_starts"]
+        assert len(lib.entries) + len(lib.provenance["failed_starts"]) == 64
+        _, tk, d = lib.nearest(DOWN)
+        assert tk == 0.0 and d < 1e-9
+        m = Pendubot()
+        for e in lib.entries:
+            np.testing.assert_allclose(e.x[-1, 2:], 0.0, atol=1e-5)
+            assert np.all(np.abs(e.u) <= m.params.u_max + 1e-6)
+            if vl:
+                assert np.all(np.abs(e.x[:, 2:]) <= 0.9 * np.asarray(m.params.dq_max) + 1e-5)

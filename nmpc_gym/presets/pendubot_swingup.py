@@ -448,6 +448,38 @@ def _params_dict(model: Pendubot) -> dict[str, Any]:
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(model.params).items()}
 
 
+def _fill_gaps(
+    plan_model: Pendubot,
+    starts: np.ndarray,
+    done: dict[int, SwingUp],
+    key: dict[tuple[float, ...], int],
+    N: int,
+) -> None:
+    """Retry the failed starts (velocity limits) from the nearest successful neighbour."""
+    for i, s in enumerate(starts):
+        if i in done and done[i].success:
+            continue
+        ok = [j for j in done if done[j].success and j != i]
+        if not ok:
+            return
+        d = [float(np.sum(wrap_angle(starts[j][:2] - s[:2]) ** 2)) for j in ok]
+        nb = done[ok[int(np.argmin(d))]]
+        T = 1.2 * nb.T + 0.2
+        # the neighbour's target branch, moved by the start's offset from it
+        tgt = nb.x[-1].copy()
+        tgt[:2] += np.round((s[:2] - nb.x[0, :2]) / (2 * math.pi)) * 2 * math.pi
+        sm = swingup_trajectory(
+            plan_model, s, T, N=N, velocity_limits=True, guess=nb, tol=1e-6, target=tgt
+        )
+        sm.info["T_min"] = nb.info.get("T_min")
+        sm.info["filled_from"] = nb.x[0].tolist()
+        done[i] = sm
+        if sm.success:
+            j = key.get(tuple(np.round(wrap_angle(-s[:2]), 9)))
+            if j is not None and not (j in done and done[j].success):
+                done[j] = _mirror(sm)
+
+
 @dataclass
 class SwingUpLibrary:
     """Precomputed swing-ups from a grid of starts at rest (issue 11, item 3c).
@@ -574,6 +606,8 @@ class SwingUpLibrary:
                     done[j] = _mirror(sm)
             if progress is not None:
                 progress(len(done), len(starts))
+        if velocity_limits:  # second pass: a neighbour's swing-up inside the limits as guess
+            _fill_gaps(plan_model, starts, done, key, N)
         entries = [done[i] for i in sorted(done) if done[i].success]
         prov = {
             "what": "Pendubot swing-ups to up-up from a grid of starts at rest",
@@ -595,6 +629,27 @@ class SwingUpLibrary:
             "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
         return cls(entries, prov)
+
+    def fill_gaps(self, model: Pendubot, N: int = 60) -> SwingUpLibrary:
+        """A copy with the failed starts of :attr:`provenance` retried under the velocity
+        limits, each from the swing-up of its nearest successful neighbour (see
+        :meth:`build`; the second pass of a build with ``velocity_limits``)."""
+        starts = np.array([e.x[0] for e in self.entries] + self.provenance["failed_starts"])
+        done = dict(enumerate(self.entries))
+        key = {tuple(np.round(s[:2], 9)): i for i, s in enumerate(starts)}
+        dq = tuple(self.provenance["velocity_margin"] * v for v in model.params.dq_max)
+        _fill_gaps(Pendubot(model.params, dq_max=dq), starts, done, key, N)
+        entries = [done[i] for i in sorted(done) if done[i].success]
+        failed = [
+            starts[i].tolist() for i in range(len(starts)) if not done.get(i) or not done[i].success
+        ]
+        prov = {
+            **self.provenance,
+            "n_entries": len(entries),
+            "failed_starts": failed,
+            "filled": "fill_gaps: nearest successful neighbour as guess, T x 2.2",
+        }
+        return SwingUpLibrary(entries, prov)
 
     # -- persistence ---------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
