@@ -342,7 +342,8 @@ def test_arena_env_collision_detected_between_samples() -> None:
 def test_mixed_initiative_env_check_env_and_info() -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make("nmpc_gym/MikroKopterMixedInitiative-v0", codegen=False,
+    # deadline off: with it a step is only as deterministic as the machine's timing
+    env = gym.make("nmpc_gym/MikroKopterMixedInitiative-v0", codegen=False, deadline=False,
                    params={"N": 10, "t_N": 0.15})  # fmt: skip
     import warnings
 
@@ -429,3 +430,40 @@ def test_closed_loop_stays_in_ball(pilot) -> None:
     assert m["completed"] and not m["collision"]
     assert m["max_distance"] < 0.175 + 0.02  # r plus the soft constraint's slack
     assert m["rotor_speed_violation"] == 0.0 and m["torque_violation"] == 0.0
+
+
+# ----------------------------------------------------------------------------- input contracts
+_MI_SMALL: list[MixedInitiative] = []
+
+
+def _small_mi() -> MixedInitiative:
+    if not _MI_SMALL:
+        _MI_SMALL.append(_mi(deadline=False))
+    return _MI_SMALL[0]
+
+
+@given(
+    dx=st.lists(st.floats(-0.3, 0.3), min_size=12, max_size=12),
+    om=st.lists(st.floats(0.0, 0.09), min_size=4, max_size=4),
+    nu=st.lists(st.floats(-0.5, 0.5), min_size=2, max_size=2),
+    thrust=st.floats(0.0, 19.0),
+)
+@settings(max_examples=25, deadline=None)
+def test_mi_step_always_finite_and_in_bounds(dx, om, nu, thrust) -> None:
+    mi = _small_mi()
+    x, _ = mi.model.hover((0.0, 0.0, 1.0))
+    x[0:12] += np.asarray(dx)
+    x[12:16] = om
+    mi.reset(x)
+    s = mi.step(x, 0.0, pilot_reference([nu[0], nu[1], thrust], mi.model))
+    assert np.all(np.isfinite(s.u)) and np.all(np.abs(s.u) <= mi.model.params.tau_max)
+    assert 0.0 < s.lam < 1.0
+
+
+@given(thrust=st.floats(0.0, 1e3), att=st.floats(-1.0, 1.0))
+@settings(max_examples=50, deadline=None)
+def test_pilot_reference_inverts_3_20(thrust, att) -> None:
+    m = MikroKopter()
+    nu = pilot_reference([att, -att, thrust], m)
+    assert nu[0] == att and nu[1] == -att and np.all(nu[2:] == nu[2])
+    assert 4 * m.params.C_T * nu[2] ** 2 == pytest.approx(thrust, rel=1e-12, abs=1e-300)

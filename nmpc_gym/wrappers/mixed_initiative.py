@@ -51,6 +51,9 @@ class MixedInitiativeWrapper(gym.Wrapper):
     (``info["command_clipped"]``). Observation: the env's. The solve time is not in
     ``info`` (a step is then deterministic, as ``check_env`` demands): read it from
     ``wrapper.mi.last.time_us`` (the last :class:`~nmpc_gym.presets.mixed_initiative.MIStep`).
+    With the deadline rule (default) a solve that takes longer than the period falls back,
+    so episodes are reproducible only as far as the machine's timing is; ``deadline=False``
+    makes them bit-reproducible.
 
     Info (on top of the env's): ``lambda`` (the PH index of the step), ``d_res`` (7.5;
     ``None`` before a previous solution exists),
