@@ -390,7 +390,10 @@ def test_experiment_novice_quick(tmp_path) -> None:
 
     from nmpc_gym.experiments.mixed_initiative import run_experiment
 
-    data = run_experiment("novice", tmp_path, quick=True, show_progress=False, runs=1)
+    # deadline off: the run is then reproducible (no timing-dependent fallback)
+    data = run_experiment(
+        "novice", tmp_path, quick=True, show_progress=False, runs=1, deadline=False
+    )
     s = data["summary"]
     assert s["runs"] == 1 and s["steps"] == 200 and s["collisions"] == 0
     assert s["rotor_speed_violation"] == 0.0 and s["torque_violation"] == 0.0
@@ -424,7 +427,7 @@ def test_experiment_all_quick(tmp_path) -> None:
 def test_closed_loop_stays_in_ball(pilot) -> None:
     from nmpc_gym.experiments.mixed_initiative.harness import make_env, run_episode
 
-    env = make_env()
+    env = make_env(deadline=False)  # reproducible
     run = run_episode(env, pilot, seed=7)
     m = run.metrics
     assert m["completed"] and not m["collision"]
