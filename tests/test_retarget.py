@@ -233,33 +233,59 @@ def test_lqr_with_coulomb_friction_defect():
 
 
 @pytest.mark.slow
-def test_retarget_short_training_learns_to_hold(tmp_path, monkeypatch):
-    """A reduced retargeting run on the heavy 4 N m robot (uniform starts, normalized reward,
-    LQR assist): after a short run the selected checkpoint brings the arm up and holds it
-    (with the LQR switch) from more starts than the untrained actor."""
-    from nmpc_gym.train import train_ddpg
+def test_retarget_heavy_robot_by_one_command(tmp_path, monkeypatch):
+    """The README's heavy-robot retargeting command at reduced size: ``--params`` plus the
+    normalized reward and uniform starts, fine-tuning the shipped global policy. The run
+    keeps swinging the heavy robot up (and the LQR switch of *its* robot holds it), and
+    the card records the robot, so ``load_policy``-style loaders rebuild it."""
+    from nmpc_gym.policies.registry import policy_path
+    from nmpc_gym.train.cli import main
+    from nmpc_gym.train.hold import hold_report
 
     monkeypatch.chdir(tmp_path)
-    cfg = DDPGConfig(
-        steps=6000,
-        seed=0,
-        out="heavy",
-        params=json.dumps(HEAVY),
-        env_kwargs={"reward": "normalized", "reset_distribution": "uniform"},
-        upright_bonus=1.0,
-        lqr_assist=True,
-        select_on="lqr",
-        select_min_success=0.95,
-        eval_every=3000,
-        eval_episodes=10,
-        final_episodes=20,
-        learning_starts=500,
-        progress=False,
-    )
-    m = train_ddpg(cfg)
-    curve = m["curve"]
-    first, best = curve[0], max(curve, key=lambda r: r["lqr_success_rate"])
-    assert m["env_kwargs"]["params"]["u_max"] == 4.0
-    assert best["lqr_success_rate"] >= 0.5
-    assert m["final_evaluation_with_lqr"]["success_rate"] >= 0.5
-    assert best["lqr_success_rate"] > first["lqr_success_rate"] or first["step"] > 0
+    argv = [
+        "ddpg", "--steps", "2500", "--seed", "5", "--out", "heavy", "--no-progress",
+        "--params", json.dumps(HEAVY),
+        "--env-kwargs", json.dumps(
+            {"reward": "normalized", "reset_distribution": "uniform", "velocity_penalty": 1.0}
+        ),
+        "--init-from", str(policy_path("pendubot-ddpg-global")), "--prefill-steps", "2000",
+        "--learning-starts", "0", "--critic-warmup", "500", "--bc-weight", "0.05",
+        "--noise", "0.2", "--lr", "5e-4", "--upright-bonus", "1.0", "--select-on", "both",
+        "--select-min-success", "0.95", "--eval-every", "2500", "--eval-episodes", "10",
+        "--final-episodes", "10",
+    ]  # fmt: skip
+    assert main(argv) == 0
+    card = json.loads((tmp_path / "heavy" / "policy.json").read_text())
+    assert card["env_kwargs"]["params"]["m1"] == 0.5 and card["action_high"] == [2.0]
+    assert card["final_evaluation"]["success_rate"] >= 0.1
+    assert card["final_evaluation_with_lqr"]["success_rate"] >= 0.1
+    res = hold_report(str(tmp_path / "heavy"), n_episodes=2, card=True)
+    assert res["env_kwargs"]["params"]["u_max"] == 2.0
+    assert "hold_evaluation" in json.loads((tmp_path / "heavy" / "policy.json").read_text())
+
+
+def test_hold_report_of_the_shipped_global_policy(tmp_path, capsys):
+    """``train hold``: the global policy from uniform starts gets up and stays up."""
+    from nmpc_gym.policies import available_policies, policy_card
+    from nmpc_gym.train.cli import main
+    from nmpc_gym.train.hold import hold_report
+
+    assert "pendubot-ddpg-global" in available_policies()
+    card = policy_card("pendubot-ddpg-global")
+    assert card["env_kwargs"]["reset_distribution"] == "uniform"
+    assert card["final_evaluation"]["n_episodes"] == 100
+    assert card["final_evaluation"]["success_rate"] >= 0.95
+    assert card["hold_evaluation"]["with_lqr"]["up_at"] >= 0.95
+    out = tmp_path / "hold.json"
+    assert main(["hold", "pendubot-ddpg-global", "--episodes", "1", "--json", str(out)]) == 0
+    assert "up at 5 s and held 2 s" in capsys.readouterr().out
+    res = json.loads(out.read_text())
+    for mode in ("alone", "with_lqr"):
+        f = res[mode]
+        assert f["n_episodes"] == 1 and f["success_rate"] == 1.0  # seed 30000
+        assert f["up_at"] == 1.0 and f["up_at_end"] == 1.0 and 0.5 < f["uptime"] < 1.0
+    with pytest.raises(ValueError, match="beyond the episode"):
+        hold_report("pendubot-ddpg-global", n_episodes=1, t_up=9.0)
+    with pytest.raises(ValueError, match="run directory"):
+        hold_report("pendubot-ddpg-global", n_episodes=1, card=True)

@@ -22,6 +22,7 @@ from dataclasses import MISSING, Field, fields
 from pathlib import Path
 from typing import Any
 
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym.train.config import SELECT_ON, DDPGConfig, field_help
 from nmpc_gym.train.provenance import portable_path
 
@@ -186,8 +187,14 @@ def build_parser(prog: str = "python -m nmpc_gym.train") -> argparse.ArgumentPar
         "up at the end, uptime; alone and with the LQR switch.",
     )
     hp.add_argument("source", help="run directory or shipped policy name")
-    hp.add_argument("--episodes", type=int, default=100)
-    hp.add_argument("--seed", type=int, default=30_000)
+    hp.add_argument(
+        "--episodes", type=int, default=100, help="seeded episodes (default %(default)s)"
+    )
+    hp.add_argument(
+        "--seed", type=int, default=30_000,
+        help="reset seed of the first episode (default %(default)s; the training's selection "
+        "and final seeds are 10000 and 20000)",
+    )  # fmt: skip
     hp.add_argument("--t-up", type=float, default=5.0, help="start [s] of the 2 s hold window")
     hp.add_argument(
         "--env-kwargs", type=_json_object, default={}, help="merged over the card's (JSON)"
@@ -281,7 +288,7 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m nmpc_gym.trai
                 f"uptime {f['uptime']:.2f} ({f['n_episodes']} episodes)"
             )
         if args.json:
-            Path(args.json).write_text(json.dumps(res, indent=2, allow_nan=False) + "\n")
+            Path(args.json).write_text(json_dumps(res) + "\n")
         return 0
     if args.algo == "plot":
         from nmpc_gym.train.plot import plot_curve

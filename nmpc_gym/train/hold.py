@@ -27,6 +27,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym.evaluation import HOLD, TOL, upright_test
 
 __all__ = ["evaluate_hold", "hold_report"]
@@ -189,5 +190,5 @@ def hold_report(
         if card_path is None:
             raise ValueError("hold_report: card=True needs a run directory, not a shipped name")
         rec["hold_evaluation"] = res
-        card_path.write_text(json.dumps(rec, indent=2, allow_nan=False) + "\n")
+        card_path.write_text(json_dumps(rec) + "\n")
     return res
