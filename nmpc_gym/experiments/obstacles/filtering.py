@@ -24,8 +24,9 @@ with the weights (6.6). For each seeded episode the raw policy and the filtered 
 and squared) fly the same scene; writes ``filter.json``, ``filter.csv`` (one row per
 episode: collisions, closest approach, the fraction of steps the filter modified the
 proposal, the filter's loop time per step) and ``filter.png`` (closest approach per
-episode); ``filter_<policy>.csv`` grows episode by episode (partial results survive an
-interrupted run).
+episode). The seeds run one after the other over all cases and the files are rewritten
+after every seed (``episodes_completed`` in ``filter.json``): an interrupted run keeps
+the same number of episodes for every policy.
 """
 
 from __future__ import annotations
@@ -133,44 +134,41 @@ def _episode(env: Any, step, seed: int, steps: int) -> dict[str, Any]:
     }
 
 
-def _case(opts: Options, env_id: str, policy: str, episodes: int) -> list[dict[str, Any]]:
-    goal = GOALS["p1"]
-    target = goal if policy == "straight" else START
-    env = gym.make(env_id, reference=target, start=START)
-    base = env.unwrapped
-    steps = round(EPISODE / base.dt)
-    rows = []
-    filters = {}
-    from nmpc_gym.wrappers import NMPCSafetyFilter
+class _Case:
+    """One (env, policy) case: the env, the LCL and squared filter OCPs, one seeded episode
+    of the raw policy and of each filter at a time."""
 
-    for form in ("lcl", "squared"):
-        ocp, sp = obstacle_filter(env, form, N=20)
-        filters[form] = ocp, sp
-    name = env_id.split("/")[1]
-    bar = progress(range(episodes), f"filter {name} {policy}", disable=not opts.show_progress)
+    def __init__(self, opts: Options, env_id: str, policy: str) -> None:
+        self.opts, self.policy = opts, policy
+        self.goal = GOALS["p1"]
+        target = self.goal if policy == "straight" else START
+        self.env = gym.make(env_id, reference=target, start=START)
+        self.steps = round(EPISODE / self.env.unwrapped.dt)
+        self.name = env_id.split("/")[1]
+        self.filters = {form: obstacle_filter(self.env, form, N=20) for form in ("lcl", "squared")}
 
-    def make_policy(seed: int) -> Any:
-        if policy == "straight":
-            return StraightLinePolicy(env, goal)
-        if policy == "hover":
-            return HoverPolicy(env, START)
-        return RandomPolicy(env, START, seed)
+    def make_policy(self, seed: int) -> Any:
+        if self.policy == "straight":
+            return StraightLinePolicy(self.env, self.goal)
+        if self.policy == "hover":
+            return HoverPolicy(self.env, START)
+        return RandomPolicy(self.env, START, seed)
 
-    for seed in bar:
-        pol = make_policy(seed)
-        raw = _episode(env, lambda p=pol: env.step(p.act_state(base.state)), seed, steps)
-        rows.append({"env": name, "policy": policy, "filter": "none", **raw})
-        for form, (ocp, sp) in filters.items():
-            pol = make_policy(seed)
+    def episodes(self, seed: int) -> list[dict[str, Any]]:
+        from nmpc_gym.wrappers import NMPCSafetyFilter
+
+        env, base, tag = self.env, self.env.unwrapped, {"env": self.name, "policy": self.policy}
+        pol = self.make_policy(seed)
+        raw = _episode(env, lambda p=pol: env.step(p.act_state(base.state)), seed, self.steps)
+        rows = [{**tag, "filter": "none", **raw}]
+        for form, (ocp, sp) in self.filters.items():
             f = NMPCSafetyFilter(
-                env, policy=pol, ocp=ocp, stage_params=sp, codegen=opts.codegen,
-                warm_start=WARM_START,
+                env, policy=self.make_policy(seed), ocp=ocp, stage_params=sp,
+                codegen=self.opts.codegen, warm_start=WARM_START,
             )  # fmt: skip
-            r = _episode(f, lambda f=f: f.step(None), seed, steps)
-            rows.append({"env": name, "policy": policy, "filter": form, **r})
-        write_rows(opts.out / f"filter_{policy}.csv", rows)  # kept if the run stops early
-    env.close()
-    return rows
+            r = _episode(f, lambda f=f: f.step(None), seed, self.steps)
+            rows.append({**tag, "filter": form, **r})
+        return rows
 
 
 def _mean(values: list[Any]) -> float | None:
@@ -186,8 +184,24 @@ def run(opts: Options) -> dict[str, Any]:
         ("nmpc_gym/CrazyflieBalls-v0", "random"),
         ("nmpc_gym/CrazyflieBalls-v0", "hover"),
     ]
-    for env_id, policy in cases:
-        rows += _case(opts, env_id, policy, episodes)
+    runs = [_Case(opts, env_id, policy) for env_id, policy in cases]
+    bar = progress(range(episodes), "filter", disable=not opts.show_progress)
+    data: dict[str, Any] = {}
+    for seed in bar:  # seed by seed over the cases: an interrupted run keeps them even
+        for case in runs:
+            rows += case.episodes(seed)
+        data = _write(opts, rows, cases, seed + 1, episodes)
+    for case in runs:
+        case.env.close()
+    _print_summary(data["summary"])
+    print(f"wrote {opts.out / data['figure']}")
+    return data
+
+
+def _write(
+    opts: Options, rows: list[dict[str, Any]], cases: list[tuple[str, str]], done: int, total: int
+) -> dict[str, Any]:
+    """The summary, figure, JSON and CSV of the episodes so far (rewritten after every seed)."""
     summary = []
     for key in sorted({(r["env"], r["policy"], r["filter"]) for r in rows}):
         rs = [r for r in rows if (r["env"], r["policy"], r["filter"]) == key]
@@ -227,9 +241,14 @@ def run(opts: Options) -> dict[str, Any]:
         ax.legend(fontsize=7)
     png = save_figure(fig, opts.out / "filter.png")
     data = {"summary": summary, "episodes": rows, "figure": png.name,
+            "episodes_completed": done, "episodes_requested": total, "complete": done == total,
             "episode_time": EPISODE, "environment": environment_info()}  # fmt: skip
     write_json(opts.out / "filter.json", data)
     write_rows(opts.out / "filter.csv", rows)
+    return data
+
+
+def _print_summary(summary: list[dict[str, Any]]) -> None:
     print(f"{'env':>18} {'policy':>9} {'filter':>8} {'eps':>4} {'coll':>5} {'crash':>5} "
           f"{'viol':>5} {'dmin':>7} {'mod':>5} {'loop':>6} {'p99[ms]':>8} {'max[ms]':>8} "
           f"{'fb':>4}")  # fmt: skip
@@ -242,5 +261,3 @@ def run(opts: Options) -> dict[str, Any]:
               f"{s['collisions']:>5} {s['other_crashes']:>5} {s['violations']:>5} {dm:>7} "
               f"{mf:>5} {s['loop_median_ms']:6.2f} {p99:>8} {mx:>8} "
               f"{s['fallbacks']:>4}")  # fmt: skip
-    print(f"wrote {png}")
-    return data

@@ -6,7 +6,13 @@ thesis) on the way from hover at ``(0, 0, 0.4)`` to ``p_1^d = (1, -1, 1)`` and t
 spheres) to ``p_1^d``. The reference of each goal is the obstacle-unaware optimum of
 NLP (6.7) (IPOPT, T = 3 s, N = 200); the planner is the RTI NMPC of NLP (6.3)
 (:class:`~nmpc_gym.experiments.obstacles.harness.Planner`, N = 50, 15 ms, d_C = 0.2 m,
-weights (6.6), L1 penalties (6.5)). Scene ``s`` is ``env.reset(seed=s)``; the scenes
+weights (6.6)). Five planners fly every scene: ``lcl`` and ``squared`` with the
+real-time L2 band rows (:data:`~nmpc_gym.presets.crazyflie.OBSTACLE_BAND`: every
+constrained RTI in the O(N) Riccati active set), ``lcl_tight`` (the same with ``d_C``
+tightened by the incursion between nodes, sec. 6.3.2), and ``lcl_l1`` / ``squared_l1``
+with the thesis' exact L1 rows and penalties (6.5) (the dense QP whenever an obstacle
+row is active). With more spheres than slots each stage constrains the spheres nearest
+to the shifted plan at that stage. Scene ``s`` is ``env.reset(seed=s)``; the scenes
 (throws / spheres) are written to ``<name>_scenes.json`` with their seeds, and each
 run flies 4 s (the 3 s reference and 1 s of hover).
 
