@@ -115,6 +115,13 @@ def test_serial_sweep_writes_one_table_and_matches_direct_calls(tmp_path: Path) 
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [s["ok"] for s in summary["summaries"]] == [4, 4]
     assert (tmp_path / "summary_pendubot-random.png").stat().st_size > 1000
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        assert not (tmp_path / "results.parquet").exists()
+    else:  # the same table as Parquet
+        parquet = pq.read_table(tmp_path / "results.parquet").to_pylist()
+        assert [r["episode_return"] for r in parquet] == [r["episode_return"] for r in res.rows]
     # a rerun does nothing and keeps the table
     again = run_sweep(cfg, tmp_path, jobs=1, show_progress=False)
     assert (again.ran, again.skipped) == (0, 8)
