@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -142,6 +143,11 @@ class Run:
     # (T, M) closest distance of each RTI's *planned* trajectory to each obstacle's
     # predicted path (inf: absent), the generated trajectories of Figs. 6.4-6.5
     plan_distance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    # per RTI: the QP path (RTISolver.last_path) and the CPU time of the planner call [us]
+    # (obstacle prediction, parameters, reference window, RTI): unlike the wall times it
+    # does not count the time the process waits for a CPU on a shared machine
+    path: np.ndarray = field(default_factory=lambda: np.zeros(0, str))
+    cpu_us: np.ndarray = field(default_factory=lambda: np.zeros(0))
     crash: str = ""
     goal: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
@@ -153,7 +159,7 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
     planner.reset()
     base = env.unwrapped
     xs, us, ds, cs, sd, st, fb, sl, qi = [info["state"]], [], [], [], [], [], [], [], []
-    pdist = []
+    pdist, paths, cpu = [], [], []
     predict = BallisticPredictor(base.model.params.g)
     ds.append(info["obstacle_distance"])
     cs.append(info["obstacles"]["centre"])
@@ -162,7 +168,10 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
         if crash:
             break
         obs = base.obstacles
+        c0 = time.process_time()
         u = planner(env)
+        cpu.append((time.process_time() - c0) * 1e6)
+        paths.append(planner.nmpc.solver.last_path)
         res = planner.nmpc.last
         pd = np.full(len(obs), np.inf)
         if obs.n_active:
@@ -189,7 +198,7 @@ def simulate(env: Any, planner: Planner, seed: int, steps: int, label: str, goal
         np.array(ds), np.array(sd), np.array(cs), np.array(st), np.array(fb, bool),
         np.array(sl), np.array(qi, int),
         np.array(pdist) if pdist else np.zeros((0, len(base.obstacles))),
-        crash, np.asarray(goal, float),
+        np.array(paths, dtype=str), np.array(cpu), crash, np.asarray(goal, float),
     )  # fmt: skip
 
 
