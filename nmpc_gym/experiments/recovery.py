@@ -155,13 +155,17 @@ def ustar(
     """The physical limit ``U*`` of a seeded run (see the module docstring).
 
     Returns ``{"U": fraction, "t_up": [per interval, None if no swing-up found],
-    "failed": count}``. ``cache`` (a dict, e.g. read from JSON) keeps solved states
-    across runs, keyed by the robot's parameters, the limits and the state.
+    "failed": count, "ideal": [ideal up time per interval, s]}``. An interval without a
+    swing-up found (under hard velocity limits: possibly none exists -- released at rest
+    the arm may have to exceed them) counts with its hold only. ``cache`` (a dict, e.g.
+    read from JSON) keeps solved states across runs, keyed by the robot's parameters,
+    the limits and the state.
     """
     p = model.params
     pkey = json.dumps({k: getattr(p, k) for k in p.__dataclass_fields__}, sort_keys=True)
     total = 0.0
     t_ups: list[float | None] = []
+    ideal: list[float] = []
     failed = 0
     cache = {} if cache is None else cache
     for s, e, x, hold in schedule.intervals():
@@ -233,10 +237,11 @@ def ustar(
         up_hold = hold if bool(up_mask(p, x)) else 0.0
         if t_up is None:
             failed += 1
-            total += up_hold
+            ideal.append(up_hold)
         else:
-            total += up_hold + max(0.0, D - hold - t_up)
-    return {"U": total / schedule.duration, "t_up": t_ups, "failed": failed}
+            ideal.append(up_hold + max(0.0, D - hold - t_up))
+        total += ideal[-1]
+    return {"U": total / schedule.duration, "t_up": t_ups, "failed": failed, "ideal": ideal}
 
 
 # ----------------------------------------------------------------------------- controllers
@@ -385,11 +390,32 @@ def run_controller(
     return Run(name, filtered, seed, dt * np.arange(n + 1), X, U, T_us, C_us, fallbacks)
 
 
-def run_metrics(run: Run, model: Pendubot, U_star: float | None) -> dict[str, Any]:
-    """Uptime, swing-ups, velocities, costs and compute times of a run."""
+def run_metrics(
+    run: Run,
+    model: Pendubot,
+    U_star: float | None,
+    schedule: Schedule | None = None,
+    limit: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Uptime, swing-ups, velocities, costs and compute times of a run.
+
+    With the ``schedule`` and its :func:`ustar` ``limit``, also ``ratio_found``: the
+    uptime over the intervals with a time-optimal swing-up found, divided by their ideal
+    uptime (the intervals without one count as lost in ``U*``, which flatters ``ratio``).
+    """
     p = model.params
     up = up_mask(p, run.x[:-1])
     dt = float(run.t[1] - run.t[0])
+    ratio_found = None
+    if schedule is not None and limit is not None:
+        got = want = 0.0
+        for (s, e, _, _), tu, ide in zip(
+            schedule.intervals(), limit["t_up"], limit["ideal"], strict=True
+        ):
+            if tu is not None:
+                got += float(up[round(s / dt) : round(e / dt)].sum()) * dt
+                want += ide
+        ratio_found = got / want if want > 0 else None
     # swing-ups: "up" episodes lasting at least SWINGUP_MIN
     edges = np.diff(np.concatenate([[0], up.astype(int), [0]]))
     starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
@@ -405,6 +431,7 @@ def run_metrics(run: Run, model: Pendubot, U_star: float | None) -> dict[str, An
         "uptime": uptime,
         "U_star": U_star,
         "ratio": None if not U_star else uptime / U_star,
+        "ratio_found": ratio_found,
         "swingups": swingups,
         "max_dq1": float(np.abs(dq[:, 0]).max()),
         "max_dq2": float(np.abs(dq[:, 1]).max()),
@@ -424,7 +451,7 @@ def run_metrics(run: Run, model: Pendubot, U_star: float | None) -> dict[str, An
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
     """One line per controller variant (averaged over seeds)."""
     head = (
-        f"{'controller':<22}{'uptime':>8}{'U*':>7}{'ratio':>7}{'swing-ups':>10}"
+        f"{'controller':<22}{'uptime':>8}{'U*':>7}{'ratio':>7}{'ratio*':>7}{'swing-ups':>10}"
         f"{'max dq1':>9}{'max dq2':>9}{'u^2 cost':>10}{'dq^2 cost':>10}{'wall med/p99 [us]':>19}"
         f"{'cpu med/p99 [us]':>19}"
     )
@@ -432,12 +459,18 @@ def format_table(rows: Sequence[dict[str, Any]]) -> str:
     for r in rows:
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}"
         us = "-" if r["U_star"] is None else f"{r['U_star']:.3f}"
+        rf = "-" if r.get("ratio_found") is None else f"{r['ratio_found']:.2f}"
         lines.append(
-            f"{r['variant']:<22}{r['uptime']:>8.3f}{us:>7}{ratio:>7}{r['swingups']:>10.1f}"
+            f"{r['variant']:<22}{r['uptime']:>8.3f}{us:>7}{ratio:>7}{rf:>7}{r['swingups']:>10.1f}"
             f"{r['max_dq1']:>9.1f}{r['max_dq2']:>9.1f}{r['torque_cost']:>10.4f}"
             f"{r['velocity_cost']:>10.1f}{r['step_us_median']:>9.0f}/{r['step_us_p99']:<9.0f}"
             f"{r['cpu_us_median']:>9.0f}/{r['cpu_us_p99']:<9.0f}"
         )
+    lines.append(
+        "ratio = uptime / U*; ratio* = the same over the intervals where IPOPT found a "
+        "time-optimal swing-up (the others count as lost in U*); wall / cpu: per-step "
+        "controller (+ filter) time, wall clock and thread CPU time"
+    )
     return "\n".join(lines)
 
 
@@ -476,8 +509,9 @@ def _aggregate(metrics: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             row[k] = float(np.max([m[k] for m in ms]))
         us = [m["U_star"] for m in ms if m["U_star"]]
         row["U_star"] = float(np.mean(us)) if len(us) == len(ms) else None
-        ratios = [m["ratio"] for m in ms if m["ratio"] is not None]
-        row["ratio"] = float(np.mean(ratios)) if len(ratios) == len(ms) else None
+        for k in ("ratio", "ratio_found"):
+            vals = [m[k] for m in ms if m.get(k) is not None]
+            row[k] = float(np.mean(vals)) if len(vals) == len(ms) else None
         row["fallbacks"] = int(sum(m["fallbacks"] for m in ms))
         out.append(row)
     return out
@@ -534,7 +568,14 @@ def plot(
     b.set_xticks(xs, names, rotation=15, fontsize="small")
     b.set_ylim(0, 1.15)
     b.set_ylabel("fraction")
-    b.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    from matplotlib.patches import Patch
+
+    handles, _ = b.get_legend_handles_labels()
+    handles += [
+        Patch(color="C0", label="controller alone"),
+        Patch(color="C1", label="behind the safety filter"),
+    ]
+    b.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
     b.grid(alpha=0.3, axis="y")
     return save_figure(fig, path)
 
@@ -675,7 +716,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     codegen=not args.no_codegen,
                     bar=bar,
                 )
-                metrics.append(run_metrics(r, model, U[(s, f)]["U"]))
+                metrics.append(run_metrics(r, model, U[(s, f)]["U"], schedules[s], U[(s, f)]))
                 runs.append(r)
     rows = _aggregate(metrics)
     table = format_table(rows)
