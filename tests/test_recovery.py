@@ -131,3 +131,17 @@ def test_recovery_command_quick(tmp_path):
     assert 0 < lib["library"]["U_star"] <= 1
     assert (tmp_path / "recovery.png").stat().st_size > 10_000
     assert (tmp_path / "table.txt").read_text().count("\n") >= 6
+
+
+def test_ratio_found_leaves_out_intervals_without_a_swingup():
+    m = Pendubot()
+    sch = make_schedule(0, duration=10.0, resets=2)
+    n = round(10.0 / 0.002)
+    X = np.zeros((n + 1, 4))  # always up
+    r = Run("x", False, 0, 0.002 * np.arange(n + 1), X, np.zeros(n), np.ones(n), np.ones(n))
+    iv = sch.intervals()
+    limit = {"t_up": [0.5, None, 0.5], "ideal": [iv[0][1] - 0.5, 0.0, iv[2][1] - iv[2][0] - 0.7]}
+    mt = run_metrics(r, m, sum(limit["ideal"]) / 10.0, sch, limit)
+    got = (iv[0][1] - iv[0][0]) + (iv[2][1] - iv[2][0])
+    assert mt["ratio_found"] == pytest.approx(got / (limit["ideal"][0] + limit["ideal"][2]))
+    assert mt["ratio"] > mt["ratio_found"]  # the lost interval flatters the plain ratio
