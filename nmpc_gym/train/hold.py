@@ -88,6 +88,16 @@ def _figures(
     }
 
 
+def _check_window(env: gym.Env, t_up: float, hold: float) -> None:
+    dt = float(env.unwrapped.dt)
+    limit = env.spec.max_episode_steps if env.spec is not None else None
+    if limit is not None and (t_up + hold) / dt > limit + 1e-9:
+        raise ValueError(
+            f"evaluate_hold: t_up + hold = {t_up + hold} s is beyond the episode "
+            f"({limit} steps of {dt} s)"
+        )
+
+
 def evaluate_hold(
     model: Any,
     env: gym.Env,
@@ -100,7 +110,8 @@ def evaluate_hold(
     switch_entry: Any = None,
     switch_exit: Any = None,
 ) -> dict[str, Any]:
-    """Hold figures of an SB3 ``model``'s deterministic actor on ``env`` (a training env,
+    """Hold figures of an SB3 ``model``'s deterministic actor (or an actor ``obs -> action``
+    in ``env``'s action units) on ``env`` (a training env,
     :func:`~nmpc_gym.train.make_train_env`), alone and with the LQR switch, on the seeds
     ``seed, seed + 1, ...`` (see the module docstring for the figures).
 
@@ -113,14 +124,9 @@ def evaluate_hold(
         raise ValueError(f"evaluate_hold: n_episodes must be >= 1, got {n_episodes}")
     base = env.unwrapped
     dt = float(base.dt)
-    limit = env.spec.max_episode_steps if env.spec is not None else None
-    if limit is not None and (t_up + hold) / dt > limit + 1e-9:
-        raise ValueError(
-            f"evaluate_hold: t_up + hold = {t_up + hold} s is beyond the episode "
-            f"({limit} steps of {dt} s)"
-        )
+    _check_window(env, t_up, hold)
     upright_test(base.model)  # fail early for a robot without a goal test
-    act = deterministic_actor(model)
+    act = model if callable(model) and not hasattr(model, "predict") else deterministic_actor(model)
     t0 = time.perf_counter()
     out: dict[str, Any] = {
         "seed": int(seed),
@@ -154,8 +160,7 @@ def hold_report(
     shipped policy name; ``env_kwargs`` are merged over the card's (e.g. another reset
     distribution). With ``card`` (run directories only) the result is written into the
     run's ``policy.json`` as ``hold_evaluation``."""
-    from stable_baselines3 import DDPG
-
+    from nmpc_gym.policies import ReferencePolicy, observation_for
     from nmpc_gym.train.env_util import make_train_env
 
     path = Path(source)
@@ -167,14 +172,17 @@ def hold_report(
         from nmpc_gym.policies.registry import policy_card, policy_path
 
         rec, zip_path, card_path = policy_card(source), policy_path(source), None
+    if card and card_path is None:
+        raise ValueError("hold_report: card=True needs a run directory, not a shipped name")
     hp = rec.get("hyperparameters") or {}
     kw = {**(rec.get("env_kwargs") or {}), **(env_kwargs or {})}
     env = make_train_env(
         rec["env_id"], kw, hp.get("upright_bonus", 0.0), hp.get("bonus_width", 0.1)
     )
     try:
+        _check_window(env, t_up, HOLD)
         res = evaluate_hold(
-            DDPG.load(zip_path, device="cpu"),
+            ReferencePolicy.from_zip(str(zip_path), observe=observation_for(env)),
             env,
             n_episodes,
             seed,
@@ -186,9 +194,7 @@ def hold_report(
     finally:
         env.close()
     res["env_kwargs"] = kw
-    if card:
-        if card_path is None:
-            raise ValueError("hold_report: card=True needs a run directory, not a shipped name")
+    if card and card_path is not None:
         rec["hold_evaluation"] = res
         card_path.write_text(json_dumps(rec) + "\n")
     return res
