@@ -289,3 +289,25 @@ def test_hold_report_of_the_shipped_global_policy(tmp_path, capsys):
         hold_report("pendubot-ddpg-global", n_episodes=1, t_up=9.0)
     with pytest.raises(ValueError, match="run directory"):
         hold_report("pendubot-ddpg-global", n_episodes=1, card=True)
+
+
+def test_load_policy_from_a_retargeted_run_directory(tmp_path):
+    """``load_policy(RUN_DIR)``: a policy retrained with ``--params`` (not shipped) loads with
+    its own robot and torque range from its card."""
+    import shutil
+
+    from nmpc_gym.policies import load_policy, policy_card
+    from nmpc_gym.policies.registry import policy_path
+
+    card = policy_card("pendubot-ddpg-global")
+    card["env_kwargs"] = {**card["env_kwargs"], "params": HEAVY}
+    card["action_low"], card["action_high"] = [-2.0], [2.0]
+    (tmp_path / "policy.json").write_text(json.dumps(card))
+    shutil.copyfile(policy_path("pendubot-ddpg-global"), tmp_path / "best_model.zip")
+    pi = load_policy(str(tmp_path), codegen=False)
+    assert pi.model.params.m1 == 0.5 and pi.model.params.u_max == 2.0
+    a = pi(pi.observe(np.array([-3.0, 0.1, 0.0, 0.0])))
+    b = load_policy("pendubot-ddpg-global", codegen=False)(pi.observe([-3.0, 0.1, 0.0, 0.0]))
+    np.testing.assert_allclose(a, 5.0 * b, rtol=1e-5)  # the same actor on a 5x torque range
+    with pytest.raises(ValueError, match="unknown policy"):
+        load_policy(str(tmp_path / "missing"))

@@ -111,7 +111,10 @@ def load_policy(name: str, model: Model | None = None, codegen: bool = True) -> 
     """Load a shipped reference policy as a numpy :class:`ReferencePolicy`.
 
     Args:
-        name: registry name, e.g. ``"pendubot-ddpg"`` (see :func:`available_policies`).
+        name: registry name, e.g. ``"pendubot-ddpg"`` (see :func:`available_policies`),
+            or a training run directory (``policy.json`` + ``best_model.zip``, written by
+            ``nmpc-gym train ddpg``; e.g. a policy retrained with ``--params`` for another
+            robot: its card's ``env_kwargs`` rebuild that robot and its torque range).
         model: dynamics for rollouts (default: the nominal model of the env the
             policy was trained on); must be of that env's model class.
         codegen: allow compiling the rollout to C (see :class:`ReferencePolicy`).
@@ -125,7 +128,14 @@ def load_policy(name: str, model: Model | None = None, codegen: bool = True) -> 
         ValueError: for an unknown name (the message lists the available ones).
         PolicyMismatch: (a ``ValueError``) for a ``model`` of another robot.
     """
-    card = policy_card(name)
+    run = Path(name)
+    if (run / "policy.json").is_file() and (run / "best_model.zip").is_file():
+        # a training run directory (e.g. a retargeted robot's, not shipped)
+        card = json.loads((run / "policy.json").read_text())
+        zip_path = run / "best_model.zip"
+    else:
+        card = policy_card(name)
+        zip_path = DATA_DIR / f"{name}.zip"
     env_id = card["env_id"]
     if model is not None:
         trained = card_model_class(card)
@@ -140,7 +150,7 @@ def load_policy(name: str, model: Model | None = None, codegen: bool = True) -> 
         else _default_model(env_id, json.dumps(card.get("env_kwargs", {}), sort_keys=True))
     )
     return ReferencePolicy.from_zip(
-        str(DATA_DIR / f"{name}.zip"),
+        str(zip_path),
         action_low=card["action_low"],
         action_high=card["action_high"],
         observe=observation_for(env_id),
