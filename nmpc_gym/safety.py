@@ -208,6 +208,9 @@ class SafetyFilter(Rebuildable):
         self._lbx = np.asarray(ocp.lbx, dtype=float)
         self._ubx = np.asarray(ocp.ubx, dtype=float)
         self._initialised = False
+        #: the input of the model's operating point: the first iterate of the "auto" warm
+        #: start when the first proposal's rollout is infeasible
+        self._u_rest = np.asarray(model.equilibrium()[1], dtype=float).reshape(model.nu)
         self.last_result: RTIResult | None = None
         # constraint evaluation for the episode report: box rows and h rows of the OCP
         names = list(getattr(model, "state_names", ())) or [f"x{i}" for i in range(model.nx)]
@@ -340,12 +343,20 @@ class SafetyFilter(Rebuildable):
             self._yref[:, :nx] = self._X[:-1]
             self._yref[:, nx:] = self._U
             self.solver.set_reference(self._yref, self._X[-1])
-            if (
-                self.warm_start == "reference"
-                or not self._initialised
-                or (self.warm_start == "auto" and self._reference_feasible())
+            feasible = self.warm_start == "auto" and self._reference_feasible()
+            if self.warm_start == "reference" or feasible or (
+                not self._initialised and self.warm_start == "shift"
             ):
                 self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
+                self._initialised = True
+            elif not self._initialised:
+                # "auto", no plan yet, and the proposal's rollout breaks the limits: start
+                # at rest at x with the model's operating input, not on that rollout (a
+                # linearisation far from any safe plan; and it would be the fallback input
+                # if the first QP failed -- the unsafe proposal itself)
+                N = self.ocp.N
+                u_rest = np.clip(self._u_rest, self._lbu, self._ubu)
+                self.solver.init_trajectory(np.tile(x, (N + 1, 1)), np.tile(u_rest, (N, 1)))
                 self._initialised = True
         else:  # a broken state estimate: the solver falls back (status "nan_input")
             t1 = time.perf_counter()

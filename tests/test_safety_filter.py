@@ -585,3 +585,17 @@ def test_action_filter_holds_the_velocity_limit_at_every_sample():
     r = run_pendubot("adversary", 1e3, 1, episodes=1, steps=1000)
     assert r["input_violations"] == 0 and r["fallbacks"] == 0
     assert r["max_excess"] <= 0.05, r
+
+
+@pytest.mark.parametrize("seed", [0, 3, 11])
+def test_random_proposals_fly_the_mikrokopter_without_a_stall(seed):
+    """Issue 10.2 at reduced size (full run: ``nmpc-gym bench filter``): uniformly random
+    torques for 10 s behind the default filter. Seeds 0 and 3 stalled a rotor on the
+    previous envelope (penalties per raw unit: a stalled rotor, 0.02 kHz, "cost" less than
+    0.5 rad/s of body rate), seed 11 at its second step (the first QP, linearised on the
+    proposal's own rollout, failed and the fallback was the proposal)."""
+    from nmpc_gym.benchmarks.filter import run_quadrotor
+
+    r = run_quadrotor("nmpc_gym/MikroKopter-v0", episodes=1, seconds=10.0, seed0=seed)
+    assert r["crashed"] == 0, r["crash_reasons"]
+    assert r["steps"] == r["steps_planned"] > 0

@@ -131,21 +131,24 @@ def run_quadrotor(
     seconds: float = 10.0,
     filtered: bool = True,
     hover: bool = False,
+    seed0: int = 0,
     **filter_kwargs: Any,
 ) -> dict[str, Any]:
-    """Random (or hover-holding) proposals over ``env_id`` for ``seconds`` per episode."""
+    """Random (or hover-holding) proposals over ``env_id`` for ``seconds`` per episode
+    (episodes seeded ``seed0, seed0 + 1, ...``)."""
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
     crashes: dict[str, int] = {}
     modified, fallbacks, loops, deviation = [], 0, [], 0.0
-    steps_done = 0
-    for ep in range(episodes):
+    steps_done = steps_planned = 0
+    for ep in range(seed0, seed0 + episodes):
         raw = gym.make(env_id, max_episode_steps=None)
         env = NMPCSafetyFilter(raw, **filter_kwargs) if filtered else raw
         rng = np.random.default_rng(ep)
         env.reset(seed=ep)
         lo, hi = raw.action_space.low, raw.action_space.high
         u_hover = np.asarray(raw.unwrapped.model.equilibrium()[1], dtype=np.float32)
+        steps_planned += round(seconds / raw.unwrapped.dt)
         for _ in range(round(seconds / raw.unwrapped.dt)):
             a = u_hover if hover else rng.uniform(lo, hi).astype(np.float32)
             t0 = time.perf_counter()
@@ -174,6 +177,7 @@ def run_quadrotor(
         "max_deviation": deviation if filtered else None,
         "fallbacks": fallbacks if filtered else None,
         "steps": steps_done,
+        "steps_planned": steps_planned,
         "loop_median_us": float(np.median(loops)),
         "loop_p99_us": float(np.percentile(loops, 99)),
     }

@@ -31,6 +31,12 @@ __all__ = ["FlightLimits", "QuadrotorPreset", "flight_limit_options"]
 class FlightLimits:
     """The operational envelope a quadrotor filter keeps (soft constraints).
 
+    The defaults are sized to the filter's look-ahead (N = 10 intervals of the env's
+    15 ms, 150 ms): from ``speed_max = 1.5`` m/s both quadrotors stop within the
+    ``margin = 0.5`` m kept from the arena (``nmpc-gym bench filter``: with 2 m/s and
+    0.3 m, 1 of 20 random-proposal episodes per robot left the arena; longer horizons
+    made the exact-penalty QPs fail more often than they helped).
+
     Attributes:
         tilt_max: largest tilt of the body z-axis from the vertical [rad] (default 45 deg).
         rate_max: largest body rates ``|omega|`` [rad/s] about x, y, z.
@@ -39,16 +45,23 @@ class FlightLimits:
         geofence: ``((xlo, xhi), (ylo, yhi), (zlo, zhi))`` [m] or ``None``; the safety
             filter fills it from the env's ``arena`` (less :attr:`margin`) when ``None``.
         margin: distance [m] kept from the env's arena walls and ceiling.
-        rho: exact (L1) penalty of a violation, per unit of the constraint.
+        rho: exact (L1) penalty of violating a comfort limit (body rates, speed) by its
+            own scale (``rate_max_i``, ``speed_max^2``): the penalties are normalised, so
+            a limit in kHz weighs as much as one in rad/s.
+        rho_crash: the same for the limits whose violation is a crash or loss of control
+            (floor, geofence, tilt, the model's own state limits such as rotor speeds),
+            per unit of their scale (1 m; the tilt row's ``1 - cos(tilt_max)``; the
+            state limit's magnitude): a conflict is resolved in their favour.
     """
 
     tilt_max: float = np.pi / 4
     rate_max: tuple[float, float, float] = (6.0, 6.0, 3.0)
-    speed_max: float = 2.0
+    speed_max: float = 1.5
     floor: float = 0.15
     geofence: tuple[tuple[float, float], ...] | None = None
-    margin: float = 0.3
+    margin: float = 0.5
     rho: float = 1e3
+    rho_crash: float = 1e4
 
     def __post_init__(self) -> None:
         if not (0 < self.tilt_max < np.pi / 2):
@@ -58,7 +71,7 @@ class FlightLimits:
             raise ValueError(
                 f"FlightLimits.rate_max must be 3 positive numbers, got {self.rate_max}"
             )
-        for name in ("speed_max", "rho"):
+        for name in ("speed_max", "rho", "rho_crash"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"FlightLimits.{name} must be positive and finite, got {v}")
@@ -91,26 +104,34 @@ def flight_limit_options(
     rate_idx: Sequence[int],
     pos_idx: Sequence[int] = (0, 1, 2),
 ) -> dict[str, Any]:
-    """OCP options for the model's state limits plus ``limits``, all soft with L1 penalties."""
+    """OCP options for the model's state limits plus ``limits``, all soft with L1 penalties
+    normalised by each limit's scale (see :class:`FlightLimits`)."""
     lim = model.state_limits
     idx, lb, ub = list(lim.idx), list(lim.lb), list(lim.ub)
+    # per box: (scale, penalty) -- the model's limits by their magnitude, crash class
+    scale = [max(abs(lo), abs(hi)) if np.isfinite(max(abs(lo), abs(hi))) else 1.0
+             for lo, hi in zip(lb, ub, strict=True)]  # fmt: skip
+    rho = [limits.rho_crash] * len(idx)
 
-    def bound(i: int, lo: float, hi: float) -> None:
+    def bound(i: int, lo: float, hi: float, sc: float, r: float) -> None:
         if i in idx:
             j = idx.index(i)
             lb[j], ub[j] = max(lb[j], lo), min(ub[j], hi)
+            scale[j], rho[j] = min(scale[j], sc), max(rho[j], r)
         else:
             idx.append(int(i))
             lb.append(float(lo))
             ub.append(float(hi))
+            scale.append(float(sc))
+            rho.append(float(r))
 
     for i, r in zip(rate_idx, limits.rate_max, strict=True):
-        bound(i, -r, r)
+        bound(i, -r, r, float(r), limits.rho)
     fence = limits.geofence
     if fence is not None:
         for i, (lo, hi) in zip(pos_idx, fence, strict=True):
-            bound(i, lo, hi)
-    bound(pos_idx[2], limits.floor, np.inf)
+            bound(i, lo, hi, 1.0, limits.rho_crash)
+    bound(pos_idx[2], limits.floor, np.inf, 1.0, limits.rho_crash)
     v = [int(i) for i in vel_idx]
     up_z = model.up_z
 
@@ -119,9 +140,13 @@ def flight_limit_options(
         return ca.vertcat(up_z(x), ca.dot(vb, vb))
 
     nb = len(idx)
-    ns = nb + 2
-    w = np.full(ns, float(limits.rho))
-    z = np.zeros(ns)
+    w_box = np.asarray(rho) / np.asarray(scale)
+    w_h = np.array([
+        limits.rho_crash / (1.0 - np.cos(limits.tilt_max)),
+        limits.rho / float(limits.speed_max) ** 2,
+    ])  # fmt: skip
+    w = np.concatenate([w_box, w_h])
+    z = np.zeros(nb + 2)
     return {
         "idxbx": idx,
         "lbx": np.asarray(lb, dtype=float),
@@ -137,8 +162,8 @@ def flight_limit_options(
         "zu": w.copy(),
         "Zl_e": np.zeros(nb),
         "Zu_e": np.zeros(nb),
-        "zl_e": np.full(nb, float(limits.rho)),
-        "zu_e": np.full(nb, float(limits.rho)),
+        "zl_e": w_box.copy(),
+        "zu_e": w_box.copy(),
     }
 
 
