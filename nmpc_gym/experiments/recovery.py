@@ -562,8 +562,13 @@ def plot(
     b.bar(xs + 0.2, ups, 0.4, color=colors, alpha=0.4, hatch="//", label="uptime (absolute)")
     b.axhline(0.9, color="k", ls="--", lw=0.8, label="goal 0.9 U* (best)")
     b.axhline(0.8, color="k", ls=":", lw=0.8, label="goal 0.8 U* (filtered)")
-    for xi, rv, uv in zip(xs, ratios, ups, strict=True):
-        b.text(xi - 0.2, rv + 0.02, f"{rv:.2f}", ha="center", fontsize="x-small")
+    found = [r.get("ratio_found") for r in rows]
+    fx = [xi - 0.2 for xi, f in zip(xs, found, strict=True) if f is not None]
+    fy = [f for f in found if f is not None]
+    b.plot(fx, fy, "kD", ms=5, label="ratio* (intervals with a swing-up found)")
+    for xi, rv, uv, fv in zip(xs, ratios, ups, found, strict=True):
+        top = max(rv, fv if fv is not None else 0.0)
+        b.text(xi - 0.2, top + 0.035, f"{rv:.2f}", ha="center", fontsize="x-small")
         b.text(xi + 0.2, uv + 0.02, f"{uv:.2f}", ha="center", fontsize="x-small")
     b.set_xticks(xs, names, rotation=15, fontsize="small")
     b.set_ylim(0, 1.15)
