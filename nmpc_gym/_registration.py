@@ -25,11 +25,11 @@ ENV_IDS: dict[str, tuple[str, int, dict[str, Any]]] = {
     "nmpc_gym/CrazyflieBalls-v0": ("nmpc_gym.envs.obstacles:CrazyflieBallsEnv", 400, {}),
     "nmpc_gym/CrazyflieClutter-v0": ("nmpc_gym.envs.obstacles:CrazyflieClutterEnv", 400, {}),
     # Thesis ch. 7: the MikroKopter along the helix among spheres (raw, torques), and the
-    # same behind the mixed-initiative NMPC (actions: the pilot's command); 21 s episodes.
-    "nmpc_gym/MikroKopterArena-v0": ("nmpc_gym.envs.arena:MikroKopterArenaEnv", 1400, {}),
+    # same behind the mixed-initiative NMPC (actions: the pilot's command); 22 s episodes.
+    "nmpc_gym/MikroKopterArena-v0": ("nmpc_gym.envs.arena:MikroKopterArenaEnv", 1467, {}),
     "nmpc_gym/MikroKopterMixedInitiative-v0": (
         "nmpc_gym.wrappers.mixed_initiative:make_mixed_initiative_env",
-        1400,
+        1467,
         {},
     ),
     # The Pendubot behind the NMPC safety filter (actions are proposals), for training
