@@ -7,9 +7,9 @@ obstacles or the helix; ours are in ``nmpc_gym/envs/data/mikrokopter_arena.json`
 
 * arena ``|x|, |y| <= 2.5 m``, ``0 <= z <= 3 m``;
 * helix about the vertical axis through ``(0, 0)``: radius 1.2 m, from 0.6 m to 1.8 m
-  in 1.25 turns, 16 s per turn (0.47 m/s along the curve); it starts at rest: the angular
-  rate ramps up with a smoothstep over the first 2 s; 21 s in all, sampled every 15 ms
-  (the env's period). (A 10 s turn, 0.75 m/s, made the MI NMPC lag ~8 cm behind: the
+  in 1.25 turns, 16 s per turn (0.47 m/s along the curve); it starts and ends at rest: the
+  angular rate ramps up and down with smoothsteps over 2 s; 22 s in all, sampled every
+  15 ms (the env's period). (A 10 s turn, 0.75 m/s, made the MI NMPC lag ~8 cm behind: the
   extra outputs (7.11) pull ``v_b`` to the zero reference (7.12), "no aerobatics");
 * eight static spheres of radius 0.25 m hugging the helix, four inside it and four
   outside, at the helix' height: each one's surface is 0.6 m from the reference, so the
@@ -50,11 +50,10 @@ __all__ = ["ARENA_FILE", "MikroKopterArenaEnv", "build_arena_scene", "load_arena
 ARENA_FILE = "mikrokopter_arena.json"
 
 
-def _smoothstep_integral(t: np.ndarray, t_ramp: float) -> np.ndarray:
-    """``int_0^t s(tau / t_ramp) dtau`` with ``s(x) = 3x^2 - 2x^3`` on ``[0, 1]``, 1 after."""
-    x = np.clip(t / t_ramp, 0.0, 1.0)
-    inside = t_ramp * (x**3 - 0.5 * x**4)
-    return np.where(t < t_ramp, inside, 0.5 * t_ramp + (t - t_ramp))
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    """``3x^2 - 2x^3`` on ``[0, 1]`` (0 below, 1 above)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def build_arena_scene(
@@ -72,16 +71,19 @@ def build_arena_scene(
 ) -> dict[str, Any]:
     """The scene of the packaged file (see the module docstring), as JSON-ready data.
 
-    The helix angle is ``start_angle + 2 pi / period * S(t)``, ``S`` the smoothstep ramp's
-    integral (at rest at ``t = 0``), the height linear in the angle; the sampled reference
-    runs until ``turns`` turns are done.
+    The helix angle is ``start_angle`` plus the integral of an angular rate ``2 pi / period``
+    shaped by smoothstep ramps up (from rest at ``t = 0``) and down (to rest at the end),
+    the height linear in the angle; the sampled reference ends after ``turns`` turns.
     """
     w = 2 * math.pi / period
     total_angle = 2 * math.pi * turns
-    t_end = t_ramp / 2 + total_angle / w  # S(t_end) = total_angle / w
+    t_end = t_ramp + total_angle / w  # each smoothstep ramp loses t_ramp / 2
     n = math.ceil(t_end / dt) + 1
     t = dt * np.arange(n)
-    s = np.minimum(w * _smoothstep_integral(t, t_ramp), total_angle)
+    # angular rate: smoothstep up over t_ramp, constant, smoothstep down to rest at t_end
+    rate = w * _smoothstep(t / t_ramp) * _smoothstep((t_end - t) / t_ramp)
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * dt)])
+    s *= total_angle / s[-1]  # exactly `turns` turns
     a = start_angle + s
     z = z0 + (z1 - z0) * s / total_angle
     p = np.stack([radius * np.cos(a), radius * np.sin(a), z], axis=1)
@@ -165,7 +167,7 @@ class MikroKopterArenaEnv(MikroKopterEnv):
     As ``MikroKopterEnv``, plus ``info["crash"] == "collision"``: the vehicle sphere
     (``vehicle_radius``, 0.35 m) touches a sphere, tested on the closest approach of the
     straight segment between two samples (not only at the samples). Truncated at the
-    reference's end (``max_episode_steps`` at registration: 1400 steps, 21 s).
+    reference's end (``max_episode_steps`` at registration: 1467 steps, 22 s).
 
     ## Arguments
     ``scene`` (a path to a scene file, default the packaged one), ``vehicle_radius``

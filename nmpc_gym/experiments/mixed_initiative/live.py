@@ -125,7 +125,7 @@ def fly(
     Args:
         record: ``.npz`` file of the session (``None``: not saved).
         assist: mixed-initiative blending (``False``: ``lambda`` fixed near 1).
-        max_steps: end after this many steps (default: the episode, 21 s).
+        max_steps: end after this many steps (default: the episode, 22 s).
         seed: reset seed.
         codegen: compile the NMPC (C) or use the CasADi VM.
         events: a callable ``step -> list of pygame events`` replacing the keyboard (tests,
@@ -249,7 +249,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.description = __doc__.split("\n\n")[0] if __doc__ else None
     p.add_argument("--no-assist", action="store_true", help="no blending: lambda fixed near 1")
     p.add_argument("--record", default="pilot_session.npz", help="session file (%(default)s)")
-    p.add_argument("--steps", type=int, default=None, help="end after N steps (default: 21 s)")
+    p.add_argument("--steps", type=int, default=None, help="end after N steps (default: 22 s)")
     p.add_argument("--seed", type=int, default=0, help="reset seed of the episode")
     p.add_argument("--no-codegen", action="store_true", help="CasADi VM instead of compiled C")
 

@@ -180,7 +180,8 @@ def fig_inputs(opts: Options, runs: dict[str, list[Run]]) -> None:
             ax.plot(r.t, sig_cmd[i], color=COLORS[p], lw=1.0, label="MI NMPC command")
             ax.set_ylabel(labels[i])
             ax.grid(alpha=0.3)
-        axes[0, j].set_title(f"({'ab'[j]}) {p.capitalize()} (seed {r.seed})")
+        letter = "ab"[PILOT_NAMES.index(p)] if p in PILOT_NAMES else "a"
+        axes[0, j].set_title(f"({letter}) {p.capitalize()} (seed {r.seed})")
         axes[-1, j].set_xlabel("t [s]")
         axes[0, j].legend(fontsize=8, loc="upper right")
     tag = "_".join(pilots) if len(pilots) == 1 else "both"
