@@ -33,7 +33,7 @@ import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
 from nmpc_gym._rebuild import Rebuildable
-from nmpc_gym._validate import as_finite_float, as_vector
+from nmpc_gym._validate import as_finite_float, as_mapping, as_vector
 from nmpc_gym.models.base import Model
 from nmpc_gym.nmpc.ocp import OCP
 from nmpc_gym.nmpc.solver import RTIResult, RTISolver
@@ -129,6 +129,8 @@ class SafetyFilter(Rebuildable):
             safe plan; the action filter's default) or
             ``"shift"`` (the shifted previous solution, thesis sec. 2.5).
         qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
+        solver_options: further :class:`~nmpc_gym.nmpc.RTISolver` options, e.g.
+            ``{"sqp_iters": 2}`` or ``{"levenberg_marquardt": 1.0}`` (robust iterations).
         tol: ``|applied - proposed|`` above this counts as modified.
 
     Raises:
@@ -149,6 +151,7 @@ class SafetyFilter(Rebuildable):
         qp_options: dict[str, Any] | None = None,
         codegen: bool = True,
         tol: float = 1e-6,
+        solver_options: dict[str, Any] | None = None,
     ) -> None:
         if not isinstance(model, Model):
             raise TypeError(f"SafetyFilter: model must be a Model, got {type(model).__name__}")
@@ -187,9 +190,15 @@ class SafetyFilter(Rebuildable):
         self._solver_shift = (
             warm_start in ("shift", "auto") and self._uniform and abs(h[0] - period) < 1e-12
         )
+        extra = as_mapping("solver_options", solver_options, where=where)
+        clash = sorted(set(extra) & {"ocp", "qp_solver", "codegen", "shift", "qp_options"})
+        if clash:
+            raise ValueError(
+                f"{where}: solver_options must not set {clash} (the filter's own arguments)"
+            )
         self.solver = RTISolver(
             ocp, qp_solver=qp_solver, codegen=codegen, shift=self._solver_shift,
-            qp_options=qp_options,
+            qp_options=qp_options, **extra,
         )  # fmt: skip
         N, nx, nu = ocp.N, model.nx, model.nu
         self._X = np.zeros((N + 1, nx))

@@ -599,3 +599,31 @@ def test_random_proposals_fly_the_mikrokopter_without_a_stall(seed):
     r = run_quadrotor("nmpc_gym/MikroKopter-v0", episodes=1, seconds=10.0, seed0=seed)
     assert r["crashed"] == 0, r["crash_reasons"]
     assert r["steps"] == r["steps_planned"] > 0
+
+
+def test_action_filter_over_the_default_20ms_pendubot_stays_in_control():
+    """The registered Pendubot's own period (20 ms, 10 sub-steps): the plain RTI of the
+    action filter diverged there (NaN linearisations, the arm spun up to 265 rad/s under
+    bang-bang proposals); the preset damps its iterations (Levenberg-Marquardt)."""
+    env = NMPCSafetyFilter(gym.make("nmpc_gym/Pendubot-v0", max_episode_steps=None))
+    assert env.solver.levenberg_marquardt == 1.0
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    dq_max = np.asarray(env.unwrapped.dq_max)
+    peak, sign = np.zeros(2), 1.0
+    for k in range(300):
+        if k % 10 == 0:
+            sign = float(rng.choice([-1.0, 1.0]))
+        a = [0.4 * sign] if (k // 50) % 2 else rng.uniform(-1, 1, 1)
+        _, _, _, _, info = env.step(a)
+        sf = info["safety_filter"]
+        assert not sf["fallback"] and sf["qp_status"] == "success"
+        peak = np.maximum(peak, np.abs(info["state"][2:]))
+    assert np.all(peak <= dq_max + 2.0), peak
+
+
+def test_solver_options_reach_the_solver_and_clashes_are_refused():
+    f = make(solver_options={"sqp_iters": 2})
+    assert f.solver.sqp_iters == 2
+    with pytest.raises(ValueError, match="solver_options"):
+        make(solver_options={"codegen": True})

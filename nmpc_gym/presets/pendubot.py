@@ -162,13 +162,20 @@ class PendubotPreset(Preset):
         dt: float | np.ndarray = k * period
         if k > 1:
             dt = np.r_[period, np.full(ACTION_N - 1, k * period)]
-        return {
+        settings: dict[str, Any] = {
             "N": ACTION_N,
             "dt": dt,
             "slack": "l1",
             "rho": 1e4,
             "warm_start": "auto",
         }
+        if period > ACTION_INTERVAL * (1 + 1e-9):
+            # a slow loop (the env's default 20 ms): each interval is one held input over
+            # many of the arm's time constants and the plain RTI linearisation diverged
+            # (NaN linearisations, 265 rad/s); Levenberg-Marquardt damping keeps it (0
+            # failures; the limit holds to 0.01 / 1.6 rad/s under bang-bang proposals)
+            settings["solver_options"] = {"levenberg_marquardt": 1.0}
+        return settings
 
     def lqr(self, model: Pendubot, dt: float, steps: int = 1) -> LQR:
         """:func:`pendubot_lqr` for ``model`` at period ``dt``."""

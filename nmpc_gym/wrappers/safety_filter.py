@@ -66,6 +66,8 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
             else the shift); default: the robot preset's choice for the mode
             (``filter_settings``: auto for the action filter, reference for a policy).
         qp_solver, qp_options, codegen: passed to :class:`~nmpc_gym.nmpc.RTISolver`.
+        solver_options: further RTI solver options (``sqp_iters``, ``levenberg_marquardt``,
+            ``line_search``, ``time_budget_us``, ...); default: the preset's.
         state_fn: ``env -> x`` giving the state the filter uses (default: the env's
             raw state ``env.unwrapped.state``, i.e. perfect state feedback); pass an
             estimator here when the plant is observed through noise.
@@ -114,6 +116,7 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         qp_solver: str = "auto",
         qp_options: dict[str, Any] | None = None,
         codegen: bool = True,
+        solver_options: dict[str, Any] | None = None,
         state_fn: Callable[[gym.Env], np.ndarray] | None = None,
         stage_params: Callable[[gym.Env, np.ndarray], Any] | None = None,
         tol: float = 1e-6,
@@ -122,7 +125,8 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         gym.utils.RecordConstructorArgs.__init__(
             self, policy=policy if isinstance(policy, str | None) else repr(policy),
             ocp=None if ocp is None else repr(ocp), dt=dt, steps=steps, warm_start=warm_start,
-            qp_solver=qp_solver, qp_options=qp_options, codegen=codegen, tol=tol, **ocp_options,
+            qp_solver=qp_solver, qp_options=qp_options, codegen=codegen,
+            solver_options=solver_options, tol=tol, **ocp_options,
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -153,6 +157,9 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         if warm_start is None:
             warm_start = settings.pop("warm_start", "reference")
         settings.pop("warm_start", None)
+        preset_solver = settings.pop("solver_options", {})
+        if solver_options is None:
+            solver_options = preset_solver
         if ocp is None:
             if dt is None and steps is None:
                 dt = settings.pop("dt", None)
@@ -181,6 +188,7 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         self.core = SafetyFilter(
             model, ocp, period=base.dt, policy=policy, warm_start=warm_start,
             qp_solver=qp_solver, qp_options=qp_options, codegen=codegen, tol=tol,
+            solver_options=solver_options,
         )  # fmt: skip
         self.state_fn = state_fn
         self.stage_params = stage_params
