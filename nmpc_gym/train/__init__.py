@@ -24,7 +24,13 @@ figures are in their cards, ``nmpc_gym.policies.policy_card(name)``):
 2. fine-tune with :class:`UprightBonus`: ``pendubot-ddpg-unshaped`` (fast swing-up,
    ~0.9 s, far beyond the chapter-4 velocity limits);
 3. fine-tune with ``limit_penalty`` and the LQR switch in the loop
-   (:class:`LQRAssist`), then ``select --select-on both``: ``pendubot-ddpg``.
+   (:class:`LQRAssist`), then ``select --select-on both``: ``pendubot-ddpg``;
+4. fine-tune ``pendubot-ddpg-unshaped`` from starts over the whole state space
+   (``reset_distribution="uniform"``, ``reward="normalized"``): ``pendubot-ddpg-global``
+   (``nmpc-gym train hold`` measures that it stays up).
+
+Another Pendubot: ``--params FILE|JSON`` (merged into ``env_kwargs["params"]``); the
+README's retargeting table gives the commands and figures.
 
 From scratch with ``limit_penalty`` DDPG settles in the up-down posture (link 1 up,
 link 2 hanging); a large penalty (3) on a swing-up policy does the same.
