@@ -684,7 +684,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     cache_path = out / "ustar_cache.json"
     cache: dict[str, Any] = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     seeds = [args.seed + i for i in range(args.seeds)]
-    schedules = {s: make_schedule(s, duration, resets) for s in seeds}
+    spacing = min(3.5, duration / (resets + 1))  # 3.5 s for the full run; shorter in --quick
+    schedules = {
+        s: make_schedule(s, duration, resets, spacing=spacing, jitter=min(0.5, spacing / 4))
+        for s in seeds
+    }
     limits = [False] + ([] if args.no_filter else [True])
     bar = progress(
         None,
