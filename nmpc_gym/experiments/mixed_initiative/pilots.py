@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from nmpc_gym.envs.quadrotor import QuadrotorEnv
 from nmpc_gym.experiments.common import (
     environment_info,
     new_figure,
@@ -24,8 +25,13 @@ from nmpc_gym.experiments.mixed_initiative.harness import (
     run_episode,
     summarize,
 )
+from nmpc_gym.presets.mixed_initiative import MixedInitiativeParams
 
 __all__ = ["run_comparison", "run_named"]
+
+#: The safe ball's radius (Table 7.1) and the control period, from their one source.
+R_BALL = MixedInitiativeParams().r
+PERIOD_MS = 1e3 * QuadrotorEnv.DEFAULT_DT
 
 #: Runs kept in memory for the comparison figures (``all``).
 _RUNS: dict[str, list[Run]] = {}
@@ -51,7 +57,7 @@ TABLE_KEYS = (
     ("solve_p99_us", "solve p99 [us]"),
     ("cpu_median_us", "CPU median [us]"),
     ("cpu_p99_us", "CPU p99 [us]"),
-    ("late_steps", "late (> 15 ms)"),
+    ("late_steps", "late (> period)"),
     ("fallbacks", "fallbacks"),
 )
 
@@ -81,7 +87,7 @@ def _rows(runs: list[Run]) -> list[dict[str, Any]]:
 
 def _summary(runs: list[Run]) -> dict[str, Any]:
     rows = [{**m, "_times": r.time_us} for r, m in zip(runs, _rows(runs), strict=True)]
-    s = summarize(rows, r=0.175)
+    s = summarize(rows, r=R_BALL)
     cpu = np.concatenate([r.cpu_us for r in runs])
     s["cpu_median_us"] = float(np.median(cpu))
     s["cpu_p99_us"] = float(np.percentile(cpu, 99))
@@ -201,7 +207,7 @@ def fig_distance_lambda(opts: Options, runs: dict[str, list[Run]]) -> None:
         n = min(len(r.t) for r in rs)
         axes[1].plot(rs[0].t[:n], np.median([r.lam[:n] for r in rs], axis=0), color=COLORS[p],
                      lw=1.6, label=f"{p}: median")  # fmt: skip
-    axes[0].axhline(0.175, color="k", ls="--", lw=1.0, label="r = 0.175 m")
+    axes[0].axhline(R_BALL, color="k", ls="--", lw=1.0, label=f"r = {R_BALL:g} m")
     axes[0].set_ylabel("distance to the reference [m]")
     axes[1].set_ylabel("PH index lambda")
     axes[1].set_ylim(0.0, 1.02)
@@ -267,7 +273,7 @@ def run_nb_sweep(opts: Options) -> dict[str, Any]:
             ax.set_yscale("log")
             ax.set_xticks(range(1, len(nbs) + 1), [str(nb) for nb in nbs])
             ax.set_title(f"{p}: {what} per RTI (bar: mean)", fontsize=10)
-            ax.axhline(15.0, color="k", ls="--", lw=0.8, label="period 15 ms")
+            ax.axhline(PERIOD_MS, color="k", ls="--", lw=0.8, label=f"period {PERIOD_MS:g} ms")
             ax.grid(alpha=0.3, which="both")
             ax.legend(fontsize=8, loc="upper right")
         axes[1, j].set_xlabel("virtual horizon N_b")
