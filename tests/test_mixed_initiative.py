@@ -269,7 +269,8 @@ def test_controller_never_returns_nan() -> None:
     x, _ = mi.model.hover((0.0, 0.0, 1.0))
     mi.reset(x)
     s = mi.step(np.full(16, np.nan), 0.0, pilot_reference(mi.hover_command(), mi.model))
-    assert s.fallback and np.all(np.isfinite(s.u)) and np.all(np.abs(s.u) <= 0.1285)
+    assert s.fallback and np.all(np.isfinite(s.u))
+    assert np.all(np.abs(s.u) <= mi.model.params.tau_max)
     with pytest.raises(ValueError, match="nu_ref"):
         mi.step(x, 0.0, [0.0] * 5)
     with pytest.raises(ValueError, match="nu_ref"):
