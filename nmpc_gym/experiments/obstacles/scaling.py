@@ -73,7 +73,7 @@ def run(opts: Options) -> dict[str, Any]:
             "collision": m["collision"],
         })  # fmt: skip
         env.close()
-    fig, ax = new_figure(1, 1, figsize=(5.5, 3.6))
+    fig, ax = new_figure(1, 1, figsize=(8.0, 3.8))
     K = [r["obstacles"] for r in rows]
     curves = (
         ("cpu_median_ms", "o-", "C0", "CPU median, all samples"),
@@ -87,15 +87,17 @@ def run(opts: Options) -> dict[str, Any]:
                 label=lab)  # fmt: skip
     ax.set_xticks(K)
     ax.axhline(3.0, color="tab:red", lw=1, alpha=0.6)
-    ax.text(K[0], 3.3, "goal p99 3 ms", color="tab:red", fontsize=8)
+    ax.text(K[-1], 3.15, "goal p99 3 ms", color="tab:red", fontsize=8, ha="right", va="bottom")
     ax.axhline(1.0, color="tab:green", lw=1, alpha=0.6)
-    ax.text(K[0], 1.1, "goal median 1 ms", color="tab:green", fontsize=8)
+    ax.text(K[-1], 0.95, "goal median 1 ms", color="tab:green", fontsize=8, ha="right",
+            va="top")  # fmt: skip
     ax.set_yscale("log")
     ax.set_xlabel("number of obstacles (constraint slots)")
     ax.set_ylabel("time per sample [ms]")
-    ax.set_title(f"RTI solve time vs obstacles, N = 50, {steps} samples each")
+    ax.set_title(f"planner time per sample vs obstacles, N = 50, {steps} samples each",
+                 fontsize=10)  # fmt: skip
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0))
     png = save_figure(fig, opts.out / "scaling.png")
     data = {"rows": rows, "steps": steps, "figure": png.name, "environment": environment_info()}
     write_json(opts.out / "scaling.json", data)

@@ -292,6 +292,7 @@ def _distance_figure(opts: Options, name: str, results: dict[str, Any]) -> Any:
     for ax, goal in zip(axes[0], goals, strict=True):
         seed = results[goal]["seed"]
         sel = {r.label.split("/")[1]: r for r in results[goal]["runs"] if r.seed == seed}
+        many = sel["lcl"].distance.shape[1] > 2
         ins = ax.inset_axes([0.3, 0.64, 0.4, 0.33])
         tmin, dlo = [], []
         for f, c in FORMULATIONS.items():
@@ -323,7 +324,8 @@ def _distance_figure(opts: Options, name: str, results: dict[str, Any]) -> Any:
         ax.set_xlabel("t [s]")
         ax.set_ylabel("distance to obstacle centre [m]")
         ax.set_title(f"{name} to ${goal[0]}_{goal[1]}^d$, scene {seed}")
-        ax.legend(fontsize=7, loc="upper right")
+        # many spheres: the curves stay low, the legend goes below the inset
+        ax.legend(fontsize=7, loc="center right" if many else "upper right")
         ax.grid(alpha=0.3)
     return save_figure(fig, opts.out / f"{name}_distance.png")
 
