@@ -32,6 +32,7 @@ import casadi as ca
 import numpy as np
 
 from nmpc_gym._casadi import BufferedFunction
+from nmpc_gym._codegen import compile_function
 from nmpc_gym._rebuild import Rebuildable
 from nmpc_gym._validate import as_finite_float, as_mapping, as_vector
 from nmpc_gym.models.base import Model
@@ -205,11 +206,19 @@ class SafetyFilter(Rebuildable):
         self._U = np.zeros((N, nu))
         self._yref = np.zeros((N, nx + nu))
         self._sims = [model.simulator(float(hk), ocp.steps) for hk in h]
-        self._hold = (
-            BufferedFunction(model.discretize(float(h[0]), ocp.steps).mapaccum(N))
-            if self._uniform
-            else None
-        )
+        # the held-input rollout: one ERK4 mapaccum call per run of equal intervals (one
+        # call on a uniform grid, two on the action filter's [period, 10 ms, ...] grid)
+        self._hold_runs: list[tuple[int, int, BufferedFunction]] = []
+        start = 0
+        while start < N:
+            stop = start + 1
+            while stop < N and h[stop] == h[start]:
+                stop += 1
+            F = model.discretize(float(h[start]), ocp.steps).mapaccum(stop - start)
+            if codegen:  # compiled like the solver's own functions (cached on disk)
+                F = compile_function(F)[0]
+            self._hold_runs.append((start, stop, BufferedFunction(F)))
+            start = stop
         self._t_nodes = np.concatenate([[0.0], np.cumsum(h)])
         self._lbu = np.asarray(ocp.lbu, dtype=float)
         self._ubu = np.asarray(ocp.ubu, dtype=float)
@@ -413,7 +422,7 @@ class SafetyFilter(Rebuildable):
         """Release the solver and the compiled functions."""
         self.solver = None  # type: ignore[assignment]
         self._sims = []
-        self._hold = None
+        self._hold_runs = []
 
     # ------------------------------------------------------------------ internals
     def _check_state(self, x: Any) -> np.ndarray:
@@ -452,11 +461,8 @@ class SafetyFilter(Rebuildable):
         X, U = self._X, self._U
         X[0] = x
         U[:] = np.clip(a, self._lbu, self._ubu)
-        if self._hold is not None:
-            X[1:] = self._hold(x, U.T)[0].T
-        else:
-            for k, sim in enumerate(self._sims):
-                X[k + 1] = sim(X[k], U[k])[0]
+        for start, stop, hold in self._hold_runs:
+            X[start + 1 : stop + 1] = hold(X[start], U[start:stop].T)[0].T
 
     def _rollout_policy(self, x: np.ndarray) -> None:
         """Reference = the policy rolled out on the model (ERK4) from ``x``."""

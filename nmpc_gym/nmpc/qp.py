@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from nmpc_gym._rebuild import Rebuildable
+
 __all__ = ["DAQPDense", "OSQPDense", "OSQPSparse", "QPOutput", "SoftRows", "daqp_available"]
 
 
@@ -50,7 +52,7 @@ _DAQP_STATUS = {1: "success", 2: "success", -1: "infeasible", -4: "max_iter"}
 _DAQP_CYCLING = -2
 
 
-class DAQPDense:
+class DAQPDense(Rebuildable):
     """Condensed QP with DAQP (dual active-set, Arnström et al. 2022).
 
     Args:
