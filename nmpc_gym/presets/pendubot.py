@@ -118,8 +118,12 @@ def pendubot_switch(
 
 #: Filter settings of ``nmpc_gym/PendubotFiltered-v0``: one RTI per 20 ms env step,
 #: 10 shooting intervals of 20 ms (a 200 ms look-ahead), ERK4 with 4 sub-steps (5 ms,
-#: as accurate as the plant's 2 ms steps for this motion), a stiff L2 slack penalty.
-FILTERED = {"N": 10, "steps": 4, "slack": "l2", "rho": 1e4, "warm_start": "shift"}
+#: as accurate as the plant's 2 ms steps for this motion), a stiff L2 slack penalty and
+#: the plain RTI (the filter the shipped ``pendubot-ddpg-filtered`` was trained through;
+#: not the action filter's damped iterations for slow loops).
+FILTERED = {
+    "N": 10, "steps": 4, "slack": "l2", "rho": 1e4, "warm_start": "shift", "solver_options": {},
+}  # fmt: skip
 
 #: Filter settings of ``nmpc_gym/PendubotFilteredShort-v0``: those of :data:`FILTERED`
 #: with a 3-interval (60 ms) look-ahead. In action-filter mode the reference is the
