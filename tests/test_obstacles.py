@@ -506,3 +506,12 @@ def test_bad_obstacles_give_named_errors_not_crashes(reference) -> None:
         u = planner(env)
         assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 22))
         env.step(u)
+
+
+def test_obstacle_filter_fence_contains_the_thesis_start() -> None:
+    # the obstacle envs start at 0.4 m (sec. 6.4.1); the fence's lower side is the floor
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0")
+    ocp, _ = obstacle_filter(env, "lcl", N=20)
+    z = list(ocp.idxbx).index(2)
+    start = env.unwrapped.start
+    assert ocp.lbx[z] < start[2] < ocp.ubx[z]

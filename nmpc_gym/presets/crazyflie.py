@@ -10,6 +10,7 @@ period and sub-steps of ``nmpc_gym/Crazyflie-v0`` (``QuadrotorEnv.DEFAULT_DT``,
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -752,9 +753,18 @@ def obstacle_filter(
     opts: dict[str, Any] = {}
     env_h = None
     if limits is not False:
-        env_limits = (preset.limits if limits in (None, True) else limits).with_arena(
-            preset.env_options(base).get("arena")
-        )
+        chosen = preset.limits if limits in (None, True) else limits
+        arena = preset.env_options(base).get("arena")
+        if chosen.geofence is None and arena is not None:
+            # the fence keeps the margin from walls and ceiling; its lower side is the
+            # envelope's floor: the obstacle envs start at 0.4 m (sec. 6.4.1), below the
+            # arena's floor plus the margin (0.5 m), i.e. outside a fence built by
+            # ``with_arena`` from the first sample on (every RTI in the dense QP)
+            m = chosen.margin
+            (xl, xh), (yl, yh), (zl, zh) = np.asarray(arena, dtype=float).tolist()
+            fence = ((xl + m, xh - m), (yl + m, yh - m), (zl + chosen.floor, zh - m))
+            chosen = dataclasses.replace(chosen, geofence=fence)
+        env_limits = chosen
         opts = flight_limit_options(
             model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
         )
