@@ -7,6 +7,7 @@ every period from the caller (the env's ``dt``): a retargeted Pendubot (other ma
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -96,6 +97,13 @@ def pendubot_lqr(
         True
     """
     model = model if model is not None else Pendubot()
+    coulomb = ("fc1", "fc2", "fa1", "fa2", "fs1", "fs2")
+    if any(getattr(model.params, k) for k in coulomb):
+        # the smoothed Coulomb friction linearises at dq = 0 into a damping fc / fc_eps
+        # that the robot has only within fc_eps of rest: designed with it the LQR relies
+        # on damping that is not there and loses the arm (0/40 catches, measured); the
+        # design model drops it (viscous friction, rotors and limits are kept)
+        model = Pendubot(dataclasses.replace(model.params, **dict.fromkeys(coulomb, 0.0)))
     x_eq, u_eq = model.equilibrium("up-up")
     return LQR(model, dt, Q, R, x_eq, u_eq, steps=steps, angle_indices=(0, 1))
 
