@@ -51,7 +51,12 @@ class FlightLimits:
         rho_crash: the same for the limits whose violation is a crash or loss of control
             (floor, geofence, tilt, the model's own state limits such as rotor speeds),
             per unit of their scale (1 m; the tilt row's ``1 - cos(tilt_max)``; the
-            state limit's magnitude): a conflict is resolved in their favour.
+            state limit's magnitude); set it above ``rho`` to resolve conflicts in their
+            favour. Measured (``nmpc-gym bench filter``): with penalties per *raw* unit a
+            stalled rotor (0.02 kHz) weighed less than 0.5 rad/s of body rate (MikroKopter
+            7/20 stalls); normalised, ``rho = rho_crash = 1e4`` flies 100/100 on both
+            robots; ``rho = 1e3`` left the Crazyflie's speed unheld (1-2/100 arena exits),
+            ``rho_crash = 1e5`` made the QPs fail more often.
     """
 
     tilt_max: float = np.pi / 4
@@ -60,7 +65,7 @@ class FlightLimits:
     floor: float = 0.15
     geofence: tuple[tuple[float, float], ...] | None = None
     margin: float = 0.5
-    rho: float = 1e3
+    rho: float = 1e4
     rho_crash: float = 1e4
 
     def __post_init__(self) -> None:

@@ -96,8 +96,8 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         >>> import nmpc_gym
         >>> raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, u_max=0.3)
         >>> env = NMPCSafetyFilter(raw, codegen=False)
-        >>> env.ocp.N, float(env.ocp.dt[0]), float(env.ocp.ubu[0])   # action-filter defaults
-        (30, 0.01, 0.3)
+        >>> env.ocp.N, float(env.ocp.dt[0]), float(env.ocp.dt[1]), float(env.ocp.ubu[0])
+        (30, 0.002, 0.01, 0.3)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.3 N m actuator
         >>> float(info["applied_action"][0])               # what the plant received
