@@ -18,10 +18,17 @@ from nmpc_gym.models.quadrotor import MikroKopter
 from nmpc_gym.presets import register_preset
 from nmpc_gym.presets._quadrotor import FlightLimits, QuadrotorPreset
 
-__all__ = ["MikroKopterPreset"]
+__all__ = ["FLIGHT_LIMITS", "MikroKopterPreset"]
 
 #: Indices of the MikroKopter state: position, body velocity, body rates.
 POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (6, 7, 8), (9, 10, 11)
+
+
+#: The MikroKopter's default envelope: comfort limits (rates, speed) a decade below the
+#: crash-class ones (rotor speeds, floor, fence, tilt). Measured with ``nmpc-gym bench
+#: filter --episodes 100``: 0/100 random-proposal episodes crash; with the Crazyflie's
+#: ``rho = 1e4`` (no priority) 1/100 hit the ground.
+FLIGHT_LIMITS = FlightLimits(rho=1e3)
 
 
 class MikroKopterPreset(QuadrotorPreset):
@@ -39,7 +46,7 @@ class MikroKopterPreset(QuadrotorPreset):
     def __init__(self, limits: FlightLimits | None = None, rotor_min: float = 0.3) -> None:
         if not 0 <= rotor_min < 1:
             raise ValueError(f"MikroKopterPreset.rotor_min must be in [0, 1), got {rotor_min}")
-        super().__init__(limits)
+        super().__init__(FLIGHT_LIMITS if limits is None else limits)
         self.rotor_min = float(rotor_min)
 
     def weights(self, model: MikroKopter, mode: str) -> dict[str, Any]:  # type: ignore[override]
