@@ -93,12 +93,16 @@ class FlightLimits:
                 )
 
     def with_arena(self, arena: Sequence[Sequence[float]] | None) -> FlightLimits:
-        """These limits with the geofence set to ``arena`` less the margin (if not set)."""
+        """These limits with the geofence set to ``arena`` less the margin from the walls
+        and the ceiling (if not set); the fence's lower side is the arena's floor plus
+        :attr:`floor` (the margin does not apply downwards: the envs start from 0.3-0.4 m,
+        and a fence above the start state would be violated from the first step)."""
         if self.geofence is not None or arena is None:
             return self
         a = np.asarray(arena, dtype=float)
-        fence = tuple((float(lo + self.margin), float(hi - self.margin)) for lo, hi in a)
-        return FlightLimits(**{**self.__dict__, "geofence": fence})
+        fence = [(float(lo + self.margin), float(hi - self.margin)) for lo, hi in a]
+        fence[2] = (float(a[2, 0] + self.floor), float(a[2, 1] - self.margin))
+        return FlightLimits(**{**self.__dict__, "geofence": tuple(fence)})
 
 
 def flight_limit_options(
