@@ -100,7 +100,7 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         (30, 0.002, 0.01, 0.3)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.3 N m actuator
-        >>> float(info["applied_action"][0])               # what the plant received
+        >>> round(float(info["applied_action"][0]), 12)    # what the plant received
         0.3
     """
 
