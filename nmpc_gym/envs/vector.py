@@ -38,6 +38,7 @@ from __future__ import annotations
 import os
 import tempfile
 import warnings
+from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -98,7 +99,7 @@ def compiled_step(fun: ca.Function) -> tuple[ca.Function, bool]:
         return fun, False
 
 
-class ModelVectorEnv(VectorEnv):
+class ModelVectorEnv(VectorEnv, ABC):
     """``num_envs`` copies of a :class:`~nmpc_gym.envs.base.ModelEnv` stepped as one batch.
 
     Args:
@@ -216,13 +217,16 @@ class ModelVectorEnv(VectorEnv):
     def _pre_step(self, idx: np.ndarray) -> None:
         """Evaluate (and validate) what the step of the envs ``idx`` needs at ``t + dt``."""
 
+    @abstractmethod
     def _reward_done(
         self, x: np.ndarray, u: np.ndarray, extras: list[np.ndarray], invalid: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        raise NotImplementedError
+        """``(reward, terminated)`` of the batch's transitions to ``x`` (the single env's
+        ``reward_and_done``, in the same operation order)."""
 
+    @abstractmethod
     def _observe(self, x: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The batch's observations of the (measured) states ``x``."""
 
     def _extra_info(self, info: dict[str, Any]) -> None:
         """Add the robot's ``info`` keys (batched) to ``info``."""
@@ -588,8 +592,9 @@ class _QuadrotorVectorEnv(ModelVectorEnv):
                                            neginf=-e.OBS_MAX)  # fmt: skip
         return obs.clip(self._obs_lo, self._obs_hi, out=obs)
 
+    @abstractmethod
     def _observe_raw(self, x: np.ndarray, pos_err: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
+        """The robot's observation rows before clipping (the single env's ``get_obs``)."""
 
     def _extra_info(self, info: dict[str, Any]) -> None:
         ex, ey, ez = (self._x[:, 0:3] - self._ref).T
