@@ -54,9 +54,10 @@ class FlightLimits:
             state limit's magnitude); set it above ``rho`` to resolve conflicts in their
             favour. Measured (``nmpc-gym bench filter``): with penalties per *raw* unit a
             stalled rotor (0.02 kHz) weighed less than 0.5 rad/s of body rate (MikroKopter
-            7/20 stalls); normalised, ``rho = rho_crash = 1e4`` flies 100/100 on both
-            robots; ``rho = 1e3`` left the Crazyflie's speed unheld (1-2/100 arena exits),
-            ``rho_crash = 1e5`` made the QPs fail more often.
+            7/20 stalls); normalised, 98/100 random-proposal episodes fly on each robot
+            (the remaining 1-2 % vary with these settings: ``rho = 1e3`` left the
+            Crazyflie's speed unheld on seed 96, ``rho_crash = 1e5`` made the QPs fail
+            more often).
     """
 
     tilt_max: float = np.pi / 4

@@ -27,9 +27,9 @@ POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (6, 7, 8), (9, 10, 11)
 #: The MikroKopter's default envelope: comfort limits (rates, speed) a decade below the
 #: crash-class ones (rotor speeds, floor, fence, tilt), and a 0.3 m floor: at full thrust
 #: (``omega_max``: 1.9 x hover thrust, ~0.9 g net) and with its 44 ms rotor lag it needs
-#: ~0.2 m to stop a 1.5 m/s descent (``nmpc-gym bench filter --episodes 100``: with the
-#: 0.15 m floor 1/100 random-proposal episodes hit the ground; with the Crazyflie's
-#: ``rho = 1e4``, i.e. no priority, 1/100 too).
+#: ~0.2 m to stop a 1.5 m/s descent. ``nmpc-gym bench filter --episodes 100``: 2/100
+#: random-proposal episodes crash (1 ground, 1 rotor stall; 1/100 with a 0.15 m floor,
+#: 1/100 with the Crazyflie's ``rho = 1e4``: differences within the run-to-run spread).
 FLIGHT_LIMITS = FlightLimits(rho=1e3, floor=0.3)
 
 
