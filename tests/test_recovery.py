@@ -145,3 +145,25 @@ def test_ratio_found_leaves_out_intervals_without_a_swingup():
     got = (iv[0][1] - iv[0][0]) + (iv[2][1] - iv[2][0])
     assert mt["ratio_found"] == pytest.approx(got / (limit["ideal"][0] + limit["ideal"][2]))
     assert mt["ratio"] > mt["ratio_found"]  # the lost interval flatters the plain ratio
+
+
+def test_ddpg_global_runs_the_policy_it_is_given():
+    """``--policy`` / ``global_policy``: the learned controller of the experiment is the
+    one named (a shipped name or a training run for the robot under test), not always
+    the thesis robot's shipped policy."""
+    from nmpc_gym.experiments.recovery import build_controller
+
+    m = Pendubot()
+    a = build_controller("ddpg-global", m, 0.002, filtered=False, libraries={}, codegen=False)
+    b = build_controller(
+        "ddpg-global", m, 0.002, filtered=False, libraries={}, codegen=False,
+        global_policy="pendubot-ddpg-unshaped",
+    )  # fmt: skip
+    x = np.array([-2.5, 0.3, 0.5, -0.2])
+    ua, ub = float(np.ravel(a(x))[0]), float(np.ravel(b(x))[0])
+    assert math.isfinite(ua) and math.isfinite(ub) and ua != ub
+    with pytest.raises((ValueError, OSError, KeyError)):
+        build_controller(
+            "ddpg-global", m, 0.002, filtered=False, libraries={}, codegen=False,
+            global_policy="no-such-policy",
+        )  # fmt: skip

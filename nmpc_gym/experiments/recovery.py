@@ -272,8 +272,11 @@ def build_controller(
     filtered: bool,
     libraries: dict[bool, SwingUpLibrary],
     codegen: bool = True,
+    global_policy: str = GLOBAL_POLICY,
 ) -> Any:
-    """The controller ``name`` of :data:`CONTROLLERS` for ``model`` at period ``dt``."""
+    """The controller ``name`` of :data:`CONTROLLERS` for ``model`` at period ``dt``;
+    ``ddpg-global`` runs ``global_policy`` (a shipped name or a training run directory,
+    e.g. one retrained for this robot with ``nmpc-gym train ddpg --params ...``)."""
     from nmpc_gym.experiments.swingup import _SwingUpController
     from nmpc_gym.policies import load_policy
     from nmpc_gym.presets.pendubot import pendubot_lqr, pendubot_switch
@@ -284,7 +287,7 @@ def build_controller(
         return _LQROnly(lqr, switch)
     if name in ("ddpg", "ddpg-global"):
         pol = load_policy(
-            "pendubot-ddpg" if name == "ddpg" else GLOBAL_POLICY, model=model, codegen=codegen
+            "pendubot-ddpg" if name == "ddpg" else global_policy, model=model, codegen=codegen
         )
         hold = round(pol.dt / dt) if pol.dt else 1
         return _SwingUpController(pol, lqr, switch, hold=max(1, hold))
@@ -325,6 +328,7 @@ def run_controller(
     dt: float = DT,
     codegen: bool = True,
     bar: Any = None,
+    global_policy: str = GLOBAL_POLICY,
 ) -> Run:
     """Simulate ``name`` (behind the safety filter if ``filtered``) over ``schedule``.
 
@@ -335,8 +339,9 @@ def run_controller(
     from nmpc_gym.safety import SafetyFilter, filter_ocp
 
     ctrl = build_controller(
-        name, model, dt, filtered=filtered, libraries=libraries, codegen=codegen
-    )
+        name, model, dt, filtered=filtered, libraries=libraries, codegen=codegen,
+        global_policy=global_policy,
+    )  # fmt: skip
     filt = None
     if filtered:
         filt = SafetyFilter(
@@ -653,6 +658,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar=("N1", "N2"),
         help="grid of a library built for --params (default: %(default)s)",
     )
+    p.add_argument(
+        "--policy",
+        default=GLOBAL_POLICY,
+        help="the learned policy run as `ddpg-global`: a shipped name or a training run "
+        "directory (e.g. retrained for --params' robot); default: %(default)s",
+    )
     p.add_argument("--quick", action="store_true", help="a 7 s run with 2 resets (tests)")
     p.add_argument("--no-codegen", action="store_true", help="CasADi VM instead of compiled C")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
@@ -672,10 +683,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             from nmpc_gym.policies import load_policy
 
-            load_policy(GLOBAL_POLICY, model=model, codegen=False)
+            load_policy(args.policy, model=model, codegen=False)
         except (ValueError, OSError, KeyError) as exc:
             controllers.remove("ddpg-global")
-            notes.append(f"{GLOBAL_POLICY} skipped: not shipped ({type(exc).__name__})")
+            notes.append(f"{args.policy} skipped: not loadable ({type(exc).__name__})")
+        else:
+            if args.policy != GLOBAL_POLICY:
+                notes.append(f"ddpg-global runs {args.policy}")
     variants = [(c, False) for c in controllers]
     if not args.no_filter:
         variants += [(c, True) for c in controllers]
@@ -724,6 +738,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     libraries=libs,
                     codegen=not args.no_codegen,
                     bar=bar,
+                    global_policy=args.policy,
                 )
                 metrics.append(run_metrics(r, model, U[(s, f)]["U"], schedules[s], U[(s, f)]))
                 runs.append(r)
