@@ -18,7 +18,9 @@ Importing this package (or ``nmpc-gym --help``) loads none of them.
 
 from __future__ import annotations
 
-__all__ = ["BENCHMARKS"]
+from typing import Any
+
+__all__ = ["BENCHMARKS", "write_results"]
 
 #: ``name -> one-line summary`` (the modules themselves are imported on demand)
 BENCHMARKS: dict[str, str] = {
@@ -29,3 +31,30 @@ BENCHMARKS: dict[str, str] = {
     "soak": "1e6 env + 1e5 filter steps: RSS, steps/s, finite outputs; cross-process determinism",
     "vector": "native vector env steps/s (one CasADi map call) vs SyncVectorEnv, 1-256 envs",
 }
+
+
+def write_results(path: Any, results: list[dict[str, Any]], **meta: Any) -> None:
+    """Write ``{"meta": ..., "results": results}`` as strict JSON to ``path`` (the
+    platform, Gymnasium and package versions in ``meta``, plus ``meta`` given here) and
+    say so on stderr."""
+    import platform
+    import sys
+    from pathlib import Path
+
+    import gymnasium as gym
+
+    import nmpc_gym
+    from nmpc_gym._json import dumps as json_dumps
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    info = {
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+        "processor": platform.processor(),
+        "gymnasium": gym.__version__,
+        "nmpc_gym": nmpc_gym.__version__,
+        **meta,
+    }
+    path.write_text(json_dumps({"meta": info, "results": results}))
+    print(f"wrote {path}", file=sys.stderr)

@@ -22,7 +22,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import sys
 import time
@@ -33,8 +32,8 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym._registration import ENV_IDS
+from nmpc_gym.benchmarks import write_results
 
 __all__ = ["BASELINE", "DEFAULT_ENVS", "bench_env", "main"]
 
@@ -146,17 +145,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             f"{r['median_step_us']:>10.2f} {r['p99_step_us']:>8.2f} {r['ratio_vs_acrobot']:>10.2f}"
         )
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        meta = {
-            "python": platform.python_version(),
-            "machine": platform.machine(),
-            "processor": platform.processor(),
-            "gymnasium": gym.__version__,
-            "nmpc_gym": nmpc_gym.__version__,
-            "baseline": BASELINE,
-        }
-        args.json.write_text(json_dumps({"meta": meta, "results": results}))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_results(args.json, results, baseline=BASELINE)
     return 0
 
 

@@ -21,7 +21,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import sys
 import time
@@ -32,8 +31,8 @@ import gymnasium as gym
 import numpy as np
 
 import nmpc_gym
-from nmpc_gym._json import dumps as json_dumps
 from nmpc_gym._registration import VECTOR_ENTRY_POINTS
+from nmpc_gym.benchmarks import write_results
 
 __all__ = ["DEFAULT_ENVS", "DEFAULT_SIZES", "bench_vector", "main"]
 
@@ -152,16 +151,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             f"{r['sync_env_steps_per_s']:>10.0f} {r['ratio']:>6.1f}x{flag}"
         )
     if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        meta = {
-            "python": platform.python_version(),
-            "machine": platform.machine(),
-            "processor": platform.processor(),
-            "gymnasium": gym.__version__,
-            "nmpc_gym": nmpc_gym.__version__,
-        }
-        args.json.write_text(json_dumps({"meta": meta, "results": results}))
-        print(f"wrote {args.json}", file=sys.stderr)
+        write_results(args.json, results)
     return 0
 
 
