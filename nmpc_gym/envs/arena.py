@@ -57,7 +57,7 @@ def _smoothstep(x: np.ndarray) -> np.ndarray:
 
 
 def build_arena_scene(
-    dt: float = 0.015,
+    dt: float | None = None,
     radius: float = 1.2,
     z0: float = 0.6,
     z1: float = 1.8,
@@ -73,8 +73,10 @@ def build_arena_scene(
 
     The helix angle is ``start_angle`` plus the integral of an angular rate ``2 pi / period``
     shaped by smoothstep ramps up (from rest at ``t = 0``) and down (to rest at the end),
-    the height linear in the angle; the sampled reference ends after ``turns`` turns.
+    the height linear in the angle; the sampled reference ends after ``turns`` turns,
+    sampled every ``dt`` (default: the MikroKopter env's period).
     """
+    dt = MikroKopterEnv.DEFAULT_DT if dt is None else dt
     w = 2 * math.pi / period
     total_angle = 2 * math.pi * turns
     t_end = t_ramp + total_angle / w  # each smoothstep ramp loses t_ramp / 2
