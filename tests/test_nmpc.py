@@ -437,6 +437,7 @@ def test_c_condensing_sqp_matches_ipopt_with_active_soft_constraints(pendubot_re
     [("daqp_condensed", 10), ("daqp_condensed", 0), ("osqp_condensed", 10)],
 )
 def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver, riccati_iters):
+    # riccati_iters = 0 with the interior point off: the C kernel's dense QP path
     """Same RTI steps with the C kernel (Riccati shortcut when nothing is active, the
     Riccati active set on the saturated inputs, or the dense QP) and with numpy
     condensing, in a closed loop whose first steps saturate the inputs (``b`` is reset
@@ -448,8 +449,9 @@ def test_c_condensing_and_riccati_shortcut_equal_numpy_condensing(qp_solver, ric
     xr, _ = model.hover((0.2, -0.1, 0.3))
     yref = np.tile(np.concatenate([xr, u_h]), (15, 1))
     a = RTISolver(
-        ocp, qp_solver=qp_solver, condensing="c", codegen=False, riccati_iters=riccati_iters
-    )
+        ocp, qp_solver=qp_solver, condensing="c", codegen=False, riccati_iters=riccati_iters,
+        ipm_iters=50 if riccati_iters else 0,
+    )  # fmt: skip
     b = RTISolver(ocp, qp_solver=qp_solver, condensing="numpy", codegen=False)
     F = model.simulator(0.015)
     x = x_h.copy()

@@ -171,7 +171,7 @@ def test_closed_loop_paths_agree_step_by_step(slack):
     ocp = cartpole_soft_ocp(slack=slack)
     _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
     a = RTISolver(ocp, condensing="c", codegen=False)
-    b = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=0)
+    b = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=0, ipm_iters=0)
     c = RTISolver(ocp, qp_solver="osqp_condensed", codegen=False)
     F = ocp.discrete_dynamics()
     x = np.zeros(4)
@@ -183,9 +183,11 @@ def test_closed_loop_paths_agree_step_by_step(slack):
         ra, rb, rc = a.step(x), b.step(x), c.step(x)
         assert ra.status == rb.status == "success", k
         paths.append(a.last_path)
-        np.testing.assert_allclose(ra.u, rb.u, atol=1e-8, err_msg=f"step {k}")
-        np.testing.assert_allclose(ra.sl, rb.sl, atol=1e-8)
-        np.testing.assert_allclose(ra.su, rb.su, atol=1e-8)
+        # the dense QP regularises its slack columns (SLACK_REG): exact up to ~1e-8 on L1
+        tol = 1e-8 if slack == "l2" else 1e-7
+        np.testing.assert_allclose(ra.u, rb.u, atol=tol, err_msg=f"step {k}")
+        np.testing.assert_allclose(ra.sl, rb.sl, atol=tol)
+        np.testing.assert_allclose(ra.su, rb.su, atol=tol)
         # OSQP (ADMM) sometimes stops at max_iter on the L1 slacks' tiny curvature
         osqp_ok += rc.status == "success"
         if rc.status == "success":
@@ -198,14 +200,18 @@ def test_closed_loop_paths_agree_step_by_step(slack):
     assert osqp_ok >= 50
 
 
-@pytest.mark.parametrize("riccati_iters", [10, 0])
+@pytest.mark.parametrize("riccati_iters, ipm_iters", [(10, 50), (0, 0), (0, 50)])
 @pytest.mark.parametrize("slack", ["l2", "l1"])
-def test_c_kernel_sqp_matches_ipopt_on_every_path(slack, riccati_iters):
+def test_c_kernel_sqp_matches_ipopt_on_every_path(slack, riccati_iters, ipm_iters):
+    """SQP to convergence on the Pendubot's soft limits matches IPOPT with the QPs solved
+    by the Riccati active set (+ interior point), the dense QP, or the interior point."""
     ocp = pendubot_ocp(slack=slack)
     _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
     ref = solve_ocp_ipopt(ocp, X0_PENDUBOT)
     assert ref.success and ref.su.max() > 0.1
-    s = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=riccati_iters)
+    s = RTISolver(
+        ocp, condensing="c", codegen=False, riccati_iters=riccati_iters, ipm_iters=ipm_iters
+    )
     res = s.solve(X0_PENDUBOT, tol=1e-11)
     assert res.status == "success"
     np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
@@ -220,7 +226,8 @@ def test_cartpole_sqp_with_saturated_inputs_and_soft_limits_matches_ipopt():
     ref = solve_ocp_ipopt(ocp, x0)
     assert ref.success
     for iters in (10, 0):
-        res = RTISolver(ocp, codegen=False, riccati_iters=iters).solve(x0, tol=1e-11)
+        solver = RTISolver(ocp, codegen=False, riccati_iters=iters, ipm_iters=iters and 50)
+        res = solver.solve(x0, tol=1e-11)
         assert res.status == "success"
         np.testing.assert_allclose(res.u, ref.u, atol=1e-6)
         np.testing.assert_allclose(res.su, ref.su, atol=1e-5)

@@ -77,6 +77,7 @@ LEGACY: dict[str, dict[str, Any]] = {
     "daqp_condensed": {
         "c_glue": False,
         "riccati_iters": 0,
+        "ipm_iters": 0,
         "qp_options": {"slacks": "columns", "screen": False},
     },
 }

@@ -65,6 +65,9 @@ typedef struct {
      * the gradient of the cost-to-go w.r.t. du_k, mu_k = Sb dx_k + Rb du_k + rb */
     const double *ufix;
     double *gop, *mu;
+    /* optional input penalties of riccati() (NULL: none), N NU values each:
+     * 0.5 wu_i du_i^2 + qu_i du_i (the barrier model of the input bounds in ipm()) */
+    const double *wu, *qu;
 } cond_args;
 
 long work_size(long N) {
@@ -377,6 +380,18 @@ int riccati(cond_args *a) {
             Hk = Hm;
             gk = gm;
         }
+        if (a->wu) { /* input penalties on the diagonal of the uu block */
+            if (Hk != Hm) {
+                for (int j = 0; j < NW * NW; ++j) Hm[j] = Hk[j];
+                for (int j = 0; j < NW; ++j) gm[j] = gk[j];
+                Hk = Hm;
+                gk = gm;
+            }
+            for (int i = 0; i < NU; ++i) {
+                Hm[(NX + i) + (NX + i) * NW] += a->wu[k * NU + i];
+                gm[NX + i] += a->qu[k * NU + i];
+            }
+        }
         stage_products(P, p, Mk, PA, PB, y);
         double Rb[NU * NU], Sb[NU * NX], rb[NU]; /* column-major */
         v4d Atp[NX * NV], Btp[NX * NVU];
@@ -578,61 +593,100 @@ int shortcut(cond_args *a, const double *dx0, double *dx, double *du, double *ro
 }
 
 /* The Riccati active-set solve of the QP (nmpc_gym RTISolver._riccati_active_set, which
- * documents the method): soft sides with Z > 0 violated at the iterate are penalised
- * rows (eliminated slacks), inputs beyond a bound are fixed at it and released when
- * the cost-to-go gradient mu pulls them inside. Arrays:
- *   ns2 soft sides: row (absolute row index), up (1 upper / 0 lower side), Z, z;
+ * documents the method). Every soft side j (signed violation s = r - ug or lg - r,
+ * penalty z s + Z s^2 / 2 for s > 0) is in one of three states:
+ *   0 inactive (s <= 0, multiplier 0),
+ *   1 penalised (s > 0: the slack eliminated, H += Z C^T C, g += C^T (Z (r - b) + z)),
+ *   2 at its kink (s = 0 with multiplier lambda in [0, z]: the row held as an equality
+ *     by the quadratic penalty W s^2 / 2, W = KINK_W z, so lambda = W s and the
+ *     residual s = lambda / W <= 1 / KINK_W);
+ * inputs beyond a bound are fixed at it and released when the cost-to-go gradient mu
+ * pulls them inside. After each sweep: inactive -> kink (z > 0) or penalised (z = 0)
+ * when s > tol; kink -> inactive when lambda < 0, -> penalised when lambda > z;
+ * penalised -> kink (z > 0) or inactive when s < -tol. Arrays:
+ *   ns2 soft sides: row (absolute row index), up (1 upper / 0 lower side), Z, z, laid
+ *     out as the lower sides of ns2/2 rows, then their upper sides (of one row at most
+ *     one side is active: the more violated one);
  *   lbd, ubd: N nu step bounds (lbu - U, ubu - U); lg, ug: bounds of all rows;
  *   hard: nh indices of the rows that must hold without slack;
- *   fix (N nu int work), act (ns2 int work), s (ns2 out: the slacks).
+ *   fix (N nu: -1 / 0 / 1 lower / free / upper) and act (ns2: 0 / 1 / 2 inactive /
+ *     penalised / kink): the sets, in (with *warm) and out (the final sets);
+ *   s (ns2 out: the slacks).
  * a->wr/qr/br/ufix/gop/mu must be bound (non-NULL). Returns the sweeps used (> 0) on
- * success, 0 if not applicable (a two-sided violation, a hard row violated, not settled
- * within max_iter sweeps, a non-PD reduced Hessian, non-finite values, a violated
- * pure-L1 side). With Z > 0 and z > 0 the penalty has a linear part q as well. */
+ * success, 0 if not applicable (both sides of a row active, a hard row violated, not
+ * settled within max_iter sweeps, a non-PD reduced Hessian, non-finite values). */
+#define KINK_W 1e4
+#define KINK_EPS 1e-6
+#define KINK_REFINE 2
 int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *rows,
                long ns2, const long *row, const int *up, const double *Z, const double *z,
                const double *lbd, const double *ubd, const double *lg, const double *ug,
-               long nh, const long *hard, int *fix, int *act, double *s, int max_iter,
-               double tol) {
+               long nh, const long *hard, int *fix, int *act, double *s, const int *warm,
+               int max_iter, double tol) {
     const long N = a->N;
     const long nU = N * NU;
     const long nr = N * NG + NGE;
     double *wr = (double *)a->wr, *qr = (double *)a->qr, *br = (double *)a->br;
     double *ufix = (double *)a->ufix;
-    /* start: the unconstrained step in du/rows (from shortcut()); violated inputs fixed */
-    for (long i = 0; i < nU; ++i)
-        fix[i] = du[i] < lbd[i] - tol ? -1 : (du[i] > ubd[i] + tol ? 1 : 0);
-    for (long j = 0; j < ns2; ++j) act[j] = -1; /* unknown */
-    int sweeps = 0, settled = 0, again = 1;
-    while (sweeps < max_iter) {
-        int changed = again;
+    /* start: with *warm the sets in fix/act (the caller's guess: the previous sampling
+     * instant's sets, shifted), else the unconstrained step in du/rows (from
+     * shortcut()): violated inputs fixed, violated sides at their kink (or penalised if
+     * they have no linear part) */
+    if (!*warm) {
+        for (long i = 0; i < nU; ++i)
+            fix[i] = du[i] < lbd[i] - tol ? -1 : (du[i] > ubd[i] + tol ? 1 : 0);
         for (long j = 0; j < ns2; ++j) {
             const double r = rows[row[j]];
             const double v = up[j] ? r - ug[row[j]] : lg[row[j]] - r;
-            s[j] = v;
-            const int aj = v > tol;
-            if (aj != act[j]) changed = 1;
-            act[j] = aj;
+            act[j] = v > tol ? (z[j] > 0.0 ? 2 : 1) : 0;
         }
-        if (!changed) { settled = 1; break; }
+    }
+    int sweeps = 0, settled = 0;
+    while (sweeps < max_iter) {
         for (long r = 0; r < nr; ++r) wr[r] = qr[r] = 0.0;
         for (long j = 0; j < ns2; ++j) {
             if (!act[j]) continue;
-            /* pure L1 (Z = 0): an exact-penalty solution usually sits at the kink s = 0,
-             * where the sets alternate (measured: the sweeps were wasted); the QP */
-            if (!(Z[j] > 0.0)) return 0;
             const long r = row[j];
             if (wr[r] != 0.0 || qr[r] != 0.0) return 0; /* both sides of one row */
-            wr[r] = Z[j];
-            qr[r] = up[j] ? z[j] : -z[j];
+            if (act[j] == 2) {
+                wr[r] = KINK_W * z[j];
+                qr[r] = 0.0;
+            } else {
+                wr[r] = Z[j];
+                qr[r] = up[j] ? z[j] : -z[j];
+            }
             br[r] = up[j] ? ug[r] : lg[r];
         }
         for (long i = 0; i < nU; ++i) ufix[i] = fix[i] < 0 ? lbd[i] : (fix[i] > 0 ? ubd[i] : NAN);
         if (riccati(a) != 0) return 0;
         forward(a, dx0, dx, du, rows, 1);
         ++sweeps;
+        int changed = 0;
+        for (long j = 0; j < ns2; ++j) {
+            const double r = rows[row[j]];
+            const double v = up[j] ? r - ug[row[j]] : lg[row[j]] - r;
+            s[j] = v;
+            int aj = act[j];
+            if (aj == 0) {
+                if (v > tol) aj = z[j] > 0.0 ? 2 : 1;
+            } else if (aj == 1) {
+                if (v < -tol) aj = z[j] > 0.0 ? 2 : 0;
+            } else {
+                const double lam = KINK_W * v; /* lambda / z */
+                if (lam < -KINK_EPS) aj = 0;
+                else if (lam > 1.0 + KINK_EPS) aj = 1;
+            }
+            if (aj != act[j]) changed = 1;
+            act[j] = aj;
+        }
+        /* the sides are [lower sides of ns2/2 rows, their upper sides]: at most one side
+         * of a row is active (lb < ub: both cannot be violated); keep the more violated */
+        for (long j = 0, h = ns2 / 2; j < h; ++j)
+            if (act[j] && act[j + h]) {
+                if (s[j] >= s[j + h]) act[j + h] = 0;
+                else act[j] = 0;
+            }
         /* inputs: release wrong-signed multipliers, fix new violations */
-        int fchanged = 0;
         for (long i = 0; i < nU; ++i) {
             const double m = a->mu[i];
             int f = fix[i];
@@ -640,11 +694,47 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
             else if (f < 0 && m < -tol) f = 0;
             else if (f == 0 && du[i] < lbd[i] - tol) f = -1;
             else if (f == 0 && du[i] > ubd[i] + tol) f = 1;
-            if (f != fix[i]) { fix[i] = f; fchanged = 1; }
+            if (f != fix[i]) { fix[i] = f; changed = 1; }
         }
-        again = fchanged; /* a new fixed set: sweep again */
+        if (!changed) { settled = 1; break; }
     }
     if (!settled) return 0;
+    /* augmented-Lagrangian refinement of the kinks: the penalty W s^2 / 2 leaves the
+     * residual s = lambda / W; with the force f = W (r - b) + q of the last sweep as the
+     * linear term q, each sweep divides the residual by ~W. Then every set is checked
+     * again (the rows moved by <= 1 / KINK_W): any change and the path does not apply. */
+    int nk = 0;
+    for (long j = 0; j < ns2; ++j) nk += act[j] == 2;
+    for (int rep = 0; nk && rep < KINK_REFINE; ++rep) {
+        for (long j = 0; j < ns2; ++j) {
+            if (act[j] != 2) continue;
+            const long r = row[j];
+            qr[r] += wr[r] * (rows[r] - br[r]);
+        }
+        if (riccati(a) != 0) return 0;
+        forward(a, dx0, dx, du, rows, 1);
+        ++sweeps;
+    }
+    if (nk) {
+        for (long j = 0; j < ns2; ++j) {
+            const double r = rows[row[j]];
+            const double v = up[j] ? r - ug[row[j]] : lg[row[j]] - r;
+            s[j] = v;
+            if (act[j] == 0 && v > tol) return 0;
+            if (act[j] == 1 && v < -tol) return 0;
+            if (act[j] == 2) {
+                const long rr = row[j];
+                const double f = wr[rr] * (rows[rr] - br[rr]) + qr[rr]; /* d cost / d r */
+                const double lam = (up[j] ? f : -f) / z[j];
+                if (lam < -KINK_EPS || lam > 1.0 + KINK_EPS) return 0;
+            }
+        }
+        for (long i = 0; i < nU; ++i) {
+            const double m = a->mu[i];
+            if ((fix[i] > 0 && m > tol) || (fix[i] < 0 && m < -tol)) return 0;
+            if (fix[i] == 0 && (du[i] < lbd[i] - tol || du[i] > ubd[i] + tol)) return 0;
+        }
+    }
     for (long i = 0; i < nU; ++i) {
         if (fix[i] < 0) du[i] = lbd[i];      /* exact bound values (round-off) */
         else if (fix[i] > 0) du[i] = ubd[i];
@@ -655,8 +745,292 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
         if (!(rows[r] >= lg[r] - tol && rows[r] <= ug[r] + tol)) return 0;
     }
     if (!all_finite(dx, (N + 1) * NX) || !all_finite(du, nU)) return 0;
-    for (long j = 0; j < ns2; ++j) s[j] = act[j] ? s[j] : 0.0;
+    for (long j = 0; j < ns2; ++j) s[j] = act[j] && s[j] > 0.0 ? s[j] : 0.0;
     return sweeps;
+}
+
+
+/* ---------------------------------------------------------------------------------
+ * Primal-dual interior-point solve of the multiple-shooting QP (2.58) with Riccati
+ * sweeps (Mehrotra predictor-corrector; the structure-exploiting IPM of HPIPM, here
+ * for one QP per sampling instant, O(N) per iteration).
+ *
+ * Inequalities (m "sides", each g_j(w) >= 0 with g linear in the step w = (dx, du)):
+ *   row sides j < nsd: g = r - lg[row] (lower) or ug[row] - r (upper), r the linearised
+ *     row; soft sides (soft[j]) have a slack s >= 0 in g + s >= 0 with the penalty
+ *     z s + Z s^2 / 2 (the L1 / L2 soft constraints of (2.58));
+ *   input sides: g = du - lbd or ubd - du (N nu each; infinite bounds are skipped).
+ * Each side has t = g + s >= 0 with multiplier lam, each slack s its multiplier nu.
+ * One Newton step eliminates t, lam, s, nu side by side: the side becomes the
+ * quadratic model W g^2 / 2 + qh g of the stage cost (rows: the row penalties
+ * wr, qr of riccati(), inputs: wu, qu), with
+ *   hard: W = lam / t,  dlam0 = (rc1 - lam rp) / t;
+ *   soft: D = Z + lam / t + nu / s,  e = (-rs + rc1 / t - lam rp / t + rc2 / s) / D,
+ *         (a pure-L2 side, z = 0, has a free slack: no nu, the nu / s and rc2 terms drop;
+ *         s >= 0 is redundant there, since s < 0 only costs more),
+ *         W = (lam / t) (Z + nu / s) / D,  dlam0 = (rc1 - lam rp) / t - lam e / t;
+ *   qh = -W g - lam - dlam0        (rp = g + s - t, rs = z + Z s - lam - nu,
+ *                                   rc1 = sigma mu - t lam (- corrector), rc2 likewise),
+ * one Riccati sweep + one forward sweep give the Newton target w+, and
+ *   dg = g(w+) - g(w),  ds = e - lam dg / (t D),  dt = dg + ds + rp,
+ *   dlam = (rc1 - lam dt) / t,  dnu = (rc2 - nu ds) / s.
+ * The QP's equations are linear, so the step w <- w + alpha (w+ - w) scales every
+ * linear residual by (1 - alpha). Converged when mu, |rp|, |rs| and the dual residual
+ * factor prod(1 - alpha) are below tol (relative to the penalty scale).
+ *
+ * In/out: dx, du, rows hold the iterate (in: any start, e.g. the shortcut's step; out:
+ * the QP's solution), slack (nsd) the slacks. Returns the iterations (> 0) or 0 (not
+ * converged within max_iter, a non-PD reduced Hessian, non-finite values).
+ */
+typedef struct {
+    long nsd;                  /* row sides */
+    const long *row;           /* their absolute rows */
+    const int *up, *soft;      /* upper side?, soft? */
+    const double *Z, *z;       /* soft penalties (per side) */
+    const double *lbd, *ubd;   /* N nu step bounds */
+    const double *lg, *ug;     /* bounds of all rows */
+    double *wu, *qu;           /* N nu work (input penalties) */
+    double *work;              /* ipm_work_size() doubles */
+    double *slack;             /* nsd out */
+    long max_iter;
+    double tol;
+    double mu_out;             /* out: final mu */
+    long start_zero;           /* start from the zero step (else from dx, du, rows) */
+    /* optional out (NULL: not written): the active sets of the solution in the layout of
+     * active_set(): fix (N nu) -1 / 0 / 1, act (the first nact sides) 0 / 1 / 2
+     * (a side or bound is active where t < lam, a slack positive where s > nu) */
+    int *fix, *act;
+    long nact;
+} ipm_args;
+
+long ipm_work_size(long N, long nsd) {
+    const long m = nsd + 2 * N * NU;
+    return 14 * m + (N + 1) * NX + N * NU + N * NG + NGE + 8;
+}
+
+/* a soft side whose slack has the bound s >= 0 (an L1 part z > 0) */
+#define SBOUND(p, j) ((p)->soft[j] && (p)->z[j] > 0.0)
+
+static void ipm_g(const cond_args *a, const ipm_args *p, const double *du, const double *rows,
+                  double *g) {
+    const long nU = a->N * NU;
+    for (long j = 0; j < p->nsd; ++j) {
+        const long r = p->row[j];
+        g[j] = p->up[j] ? p->ug[r] - rows[r] : rows[r] - p->lg[r];
+    }
+    for (long i = 0; i < nU; ++i) {
+        g[p->nsd + 2 * i] = du[i] - p->lbd[i];
+        g[p->nsd + 2 * i + 1] = p->ubd[i] - du[i];
+    }
+}
+
+int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, double *rows) {
+    const long N = a->N, nU = N * NU, nsd = p->nsd, m = nsd + 2 * nU;
+    const long nr = N * NG + NGE, ndx = (N + 1) * NX;
+    double *w = p->work;
+    double *t = w; w += m;
+    double *lam = w; w += m;
+    double *s = w; w += m;
+    double *nu = w; w += m;
+    double *g = w; w += m;
+    double *gn = w; w += m;
+    double *dt = w; w += m;
+    double *dl = w; w += m;
+    double *ds = w; w += m;
+    double *dn = w; w += m;
+    double *ee = w; w += m;
+    double *DD = w; w += m;
+    double *r1 = w; w += m;
+    double *r2 = w; w += m;
+    double *dx_c = w; w += ndx;
+    double *du_c = w; w += nU;
+    double *rw_c = w; w += nr;
+    double *wr = (double *)a->wr, *qr = (double *)a->qr, *br = (double *)a->br;
+    double *wu = p->wu, *qu = p->qu;
+    double zmax = 1.0; /* the multipliers' scale: the largest L1 penalty */
+    for (long j = 0; j < nsd; ++j)
+        if (p->soft[j]) zmax = fmax(zmax, p->z[j]);
+    /* start: the zero step (the shifted previous solution) with the inputs inside their
+     * bounds; t, s from g, multipliers 1 (soft: the penalty halves) */
+    if (p->start_zero) {
+        for (long i = 0; i < nU; ++i) {
+            const double lo = p->lbd[i], hi = p->ubd[i];
+            double v = 0.0;
+            if (isfinite(lo) && isfinite(hi)) v = fmin(fmax(v, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo));
+            du[i] = v;
+        }
+        forward(a, dx0, dx, du, rows, 0);
+    }
+    ipm_g(a, p, du, rows, g);
+    long mact = 0;
+    for (long j = 0; j < m; ++j) {
+        const int sj = j < nsd && p->soft[j];
+        if (!isfinite(g[j])) { t[j] = lam[j] = s[j] = nu[j] = 0.0; continue; }
+        ++mact;
+        if (sj && p->z[j] == 0.0) { /* pure L2: the slack needs no bound (s < 0 costs more) */
+            s[j] = fmax(-g[j], 0.0) + 1.0;
+            t[j] = g[j] + s[j];
+            nu[j] = 0.0;
+            lam[j] = 1.0;
+        } else if (sj) {
+            s[j] = fmax(-g[j], 0.0) + 1.0;
+            t[j] = g[j] + s[j];
+            if (t[j] < 1.0) { s[j] += 1.0 - t[j]; t[j] = 1.0; }
+            lam[j] = nu[j] = 0.5 * p->z[j] + 1.0;
+        } else {
+            t[j] = fmax(g[j], 1.0);
+            s[j] = nu[j] = 0.0;
+            lam[j] = 1.0;
+        }
+    }
+    if (mact == 0) return 0;
+    for (long r = 0; r < nr; ++r) br[r] = 0.0;
+    double rho_d = 1.0, mu = 0.0;
+    long it;
+    for (it = 0; it < p->max_iter; ++it) {
+        /* residuals and convergence */
+        mu = 0.0;
+        double rpmax = 0.0, rsmax = 0.0;
+        for (long j = 0; j < m; ++j) {
+            if (!isfinite(g[j])) continue;
+            const int sj = j < nsd && p->soft[j];
+            const int sb = j < nsd && SBOUND(p, j);
+            mu += t[j] * lam[j] + (sb ? s[j] * nu[j] : 0.0);
+            rpmax = fmax(rpmax, fabs(g[j] + s[j] - t[j]));
+            if (sj) rsmax = fmax(rsmax, fabs(p->z[j] + p->Z[j] * s[j] - lam[j] - nu[j]));
+        }
+        mu /= (double)mact;
+        if (it > 0 && mu < p->tol * zmax && rpmax < p->tol && rsmax < p->tol * zmax &&
+            rho_d < p->tol)
+            break;
+        memcpy(dx_c, dx, sizeof(double) * ndx);
+        memcpy(du_c, du, sizeof(double) * nU);
+        memcpy(rw_c, rows, sizeof(double) * nr);
+        double sigma_mu = 0.0;
+        for (int pass = 0; pass < 2; ++pass) {
+            /* assemble the sides' quadratic models */
+            for (long r = 0; r < nr; ++r) wr[r] = qr[r] = 0.0;
+            for (long i = 0; i < nU; ++i) wu[i] = qu[i] = 0.0;
+            for (long j = 0; j < m; ++j) {
+                if (!isfinite(g[j])) continue;
+                const int sj = j < nsd && p->soft[j];
+                double rc1 = sigma_mu - t[j] * lam[j], rc2 = 0.0;
+                if (pass == 1) rc1 -= dt[j] * dl[j];
+                const double rp = g[j] + s[j] - t[j];
+                const double lt = lam[j] / t[j];
+                double W, dl0;
+                if (sj) {
+                    const int sb = SBOUND(p, j);
+                    if (sb) {
+                        rc2 = sigma_mu - s[j] * nu[j];
+                        if (pass == 1) rc2 -= ds[j] * dn[j];
+                    }
+                    const double rs = p->z[j] + p->Z[j] * s[j] - lam[j] - nu[j];
+                    const double ns = sb ? nu[j] / s[j] : 0.0;
+                    const double D = p->Z[j] + lt + ns;
+                    const double e = (-rs + rc1 / t[j] - lt * rp + (sb ? rc2 / s[j] : 0.0)) / D;
+                    W = lt * (p->Z[j] + ns) / D;
+                    dl0 = (rc1 - lam[j] * rp) / t[j] - lt * e;
+                    ee[j] = e;
+                    DD[j] = D;
+                } else {
+                    W = lt;
+                    dl0 = (rc1 - lam[j] * rp) / t[j];
+                }
+                const double qh = -W * g[j] - lam[j] - dl0;
+                if (j < nsd) {
+                    const long r = p->row[j];
+                    wr[r] += W;
+                    qr[r] += p->up[j] ? -W * p->ug[r] - qh : -W * p->lg[r] + qh;
+                } else {
+                    const long i = (j - nsd) / 2;
+                    wu[i] += W;
+                    qu[i] += ((j - nsd) & 1) ? -W * p->ubd[i] - qh : -W * p->lbd[i] + qh;
+                }
+                r1[j] = rc1; /* for the recovery of the side steps below */
+                r2[j] = rc2;
+            }
+            a->wu = wu; a->qu = qu;
+            const int rc = riccati(a);
+            a->wu = a->qu = 0;
+            if (rc != 0) return 0;
+            forward(a, dx0, dx, du, rows, 1);
+            ipm_g(a, p, du, rows, gn);
+            /* recover the side steps */
+            double amax = 1.0;
+            for (long j = 0; j < m; ++j) {
+                if (!isfinite(g[j])) continue;
+                const int sj = j < nsd && p->soft[j];
+                const double rc1 = r1[j], rc2 = r2[j];
+                const double dg = gn[j] - g[j];
+                const double rp = g[j] + s[j] - t[j];
+                const double lt = lam[j] / t[j];
+                double dsj = 0.0, dnj = 0.0;
+                if (sj) {
+                    dsj = ee[j] - lt * dg / DD[j];
+                    dnj = SBOUND(p, j) ? (rc2 - nu[j] * dsj) / s[j] : 0.0;
+                }
+                const double dtj = dg + dsj + rp;
+                const double dlj = (rc1 - lam[j] * dtj) / t[j];
+                dt[j] = dtj; dl[j] = dlj; ds[j] = dsj; dn[j] = dnj;
+                if (dtj < 0.0) amax = fmin(amax, -t[j] / dtj);
+                if (dlj < 0.0) amax = fmin(amax, -lam[j] / dlj);
+                if (sj && SBOUND(p, j)) {
+                    if (dsj < 0.0) amax = fmin(amax, -s[j] / dsj);
+                    if (dnj < 0.0) amax = fmin(amax, -nu[j] / dnj);
+                }
+            }
+            if (pass == 0) { /* Mehrotra's centring from the affine step */
+                double mua = 0.0;
+                for (long j = 0; j < m; ++j) {
+                    if (!isfinite(g[j])) continue;
+                    mua += (t[j] + amax * dt[j]) * (lam[j] + amax * dl[j]);
+                    if (j < nsd && SBOUND(p, j))
+                        mua += (s[j] + amax * ds[j]) * (nu[j] + amax * dn[j]);
+                }
+                mua /= (double)mact;
+                const double sg = mua / mu;
+                sigma_mu = sg * sg * sg * mu;
+                continue;
+            }
+            /* the step */
+            const double alpha = fmin(1.0, 0.995 * amax);
+            for (long i = 0; i < ndx; ++i) dx[i] = dx_c[i] + alpha * (dx[i] - dx_c[i]);
+            for (long i = 0; i < nU; ++i) du[i] = du_c[i] + alpha * (du[i] - du_c[i]);
+            for (long r = 0; r < nr; ++r) rows[r] = rw_c[r] + alpha * (rows[r] - rw_c[r]);
+            for (long j = 0; j < m; ++j) {
+                if (!isfinite(g[j])) continue;
+                g[j] += alpha * (gn[j] - g[j]);
+                t[j] += alpha * dt[j];
+                lam[j] += alpha * dl[j];
+                if (j < nsd && p->soft[j]) {
+                    s[j] += alpha * ds[j];
+                    nu[j] += alpha * dn[j];
+                }
+            }
+            rho_d *= 1.0 - alpha;
+        }
+    }
+    p->mu_out = mu;
+    if (it >= p->max_iter) return 0;
+    if (!all_finite(dx, ndx) || !all_finite(du, nU)) return 0;
+    for (long j = 0; j < nsd; ++j) p->slack[j] = p->soft[j] ? fmax(s[j], 0.0) : 0.0;
+    /* (a pure-L2 side's free slack is negative where the row holds: its slack is 0) */
+    if (p->fix)
+        for (long i = 0; i < nU; ++i) {
+            const long jl = nsd + 2 * i, ju = jl + 1;
+            p->fix[i] = isfinite(g[jl]) && t[jl] < lam[jl] ? -1
+                      : (isfinite(g[ju]) && t[ju] < lam[ju] ? 1 : 0);
+        }
+    if (p->act)
+        for (long j = 0; j < p->nact && j < nsd; ++j) {
+            if (!isfinite(g[j])) { p->act[j] = 0; continue; }
+            if (p->soft[j] && (SBOUND(p, j) ? s[j] > nu[j] : t[j] < lam[j] && s[j] > 0.0))
+                p->act[j] = 1;
+            else if (t[j] < lam[j] && p->z[j] > 0.0) p->act[j] = 2;
+            else p->act[j] = t[j] < lam[j] ? 1 : 0;
+        }
+    return (int)it + 1;
 }
 
 /* ---------------------------------------------------------------------------------

@@ -274,6 +274,21 @@ class _CondArgs(ctypes.Structure):
         )
     ] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
     _fields_ += [(n, ctypes.c_void_p) for n in ("wr", "qr", "br", "ufix", "gop", "mu")]
+    _fields_ += [(n, ctypes.c_void_p) for n in ("wu", "qu")]
+
+
+class _IpmArgs(ctypes.Structure):
+    """``ipm_args`` of ``ipm`` in ``condense_kernel.c``."""
+
+    _fields_ = (
+        [("nsd", ctypes.c_long)]
+        + [(n, ctypes.c_void_p) for n in ("row", "up", "soft", "Z", "z", "lbd", "ubd", "lg", "ug")]
+        + [(n, ctypes.c_void_p) for n in ("wu", "qu", "work", "slack")]
+        + [("max_iter", ctypes.c_long), ("tol", ctypes.c_double), ("mu_out", ctypes.c_double)]
+        + [("start_zero", ctypes.c_long)]
+        + [(n, ctypes.c_void_p) for n in ("fix", "act")]
+        + [("nact", ctypes.c_long)]
+    )
 
 
 class _StepArgs(ctypes.Structure):
@@ -522,6 +537,9 @@ class CCondenser:
         ug: np.ndarray,
         hard: np.ndarray,
         slacks: np.ndarray,
+        fix: np.ndarray,
+        act: np.ndarray,
+        warm: np.ndarray,
         max_iter: int,
         tol: float,
     ) -> tuple:
@@ -529,23 +547,30 @@ class CCondenser:
 
         ``side_*`` describe the ``ns2`` soft sides (absolute row, upper?, ``Z``, ``z``),
         ``lbd, ubd`` the ``N nu`` step bounds, ``lg, ug`` the bounds of all rows, ``hard``
-        the rows without slack; ``slacks`` (``ns2``) receives the slacks.
+        the rows without slack; ``slacks`` (``ns2``) receives the slacks. ``fix``
+        (``N nu`` int32), ``act`` (``max(ns2, 1)`` int32) hold the active sets (in: the
+        guess if ``warm[0]``, out: the final sets); ``warm``: one int32.
         """
+        for name, arr, n in (("fix", fix, self.N * self.nu), ("act", act, max(side_row.size, 1)),
+                             ("warm", warm, 1)):  # fmt: skip
+            if arr.dtype != np.int32 or arr.shape != (n,) or not arr.flags.c_contiguous:
+                raise ValueError(f"active_set_pointers: {name} must be a contiguous int32 ({n},)")
         self._as_keep = (
             np.ascontiguousarray(side_row, dtype=np.int64),
             np.ascontiguousarray(side_up, dtype=np.int32),
             np.ascontiguousarray(side_Z, dtype=float),
             np.ascontiguousarray(side_z, dtype=float),
             np.ascontiguousarray(hard, dtype=np.int64),
-            np.zeros(self.N * self.nu, dtype=np.int32),
-            np.zeros(max(side_row.size, 1), dtype=np.int32),
+            fix,
+            act,
+            warm,
         )
-        row, up, Z, z, hd, fix, act = self._as_keep
+        row, up, Z, z, hd, fix, act, warm = self._as_keep
         if not hasattr(self, "_active_set"):
             self._active_set = self._lib.active_set
             vp, lg_, ci = ctypes.c_void_p, ctypes.c_long, ctypes.c_int
             self._active_set.argtypes = (
-                [vp] * 5 + [lg_] + [vp] * 8 + [lg_] + [vp] * 4 + [ci, ctypes.c_double]
+                [vp] * 5 + [lg_] + [vp] * 8 + [lg_] + [vp] * 5 + [ci, ctypes.c_double]
             )
             self._active_set.restype = ctypes.c_int
 
@@ -556,7 +581,7 @@ class CCondenser:
             *ptrs[:5],
             int(row.size),
             p(row), p(up), p(Z), p(z), _ptr(lbd), _ptr(ubd), _ptr(lg), _ptr(ug),
-            int(hd.size), p(hd), p(fix), p(act), p(slacks) if slacks.size else None,
+            int(hd.size), p(hd), p(fix), p(act), p(slacks) if slacks.size else None, p(warm),
             int(max_iter), float(tol),
         )  # fmt: skip
 
@@ -570,6 +595,77 @@ class CCondenser:
             return int(self._active_set(*aptrs))
         finally:
             a.wr = a.qr = a.br = a.ufix = a.gop = a.mu = None
+
+    def ipm_setup(
+        self,
+        side_row: np.ndarray,
+        side_up: np.ndarray,
+        side_soft: np.ndarray,
+        side_Z: np.ndarray,
+        side_z: np.ndarray,
+        lbd: np.ndarray,
+        ubd: np.ndarray,
+        lg: np.ndarray,
+        ug: np.ndarray,
+        slacks: np.ndarray,
+        max_iter: int,
+        tol: float,
+        fix: np.ndarray | None = None,
+        act: np.ndarray | None = None,
+        nact: int = 0,
+    ) -> None:
+        """Bind the arrays of :meth:`ipm` once: the ``nsd`` row sides (absolute row,
+        upper?, soft?, ``Z``, ``z``), the ``N nu`` step bounds ``lbd, ubd``, the bounds
+        ``lg, ug`` of all rows (read at every call) and ``slacks`` (``nsd``, out).
+        ``fix`` (``N nu``), ``act`` (the first ``nact`` sides), int32, receive the
+        solution's active sets in the layout of :meth:`active_set_pointers`."""
+        nsd = int(side_row.size)
+        if slacks.size != nsd:
+            raise ValueError("CCondenser.ipm_setup: slacks must have one entry per side")
+        self._ipm_keep = keep = (
+            np.ascontiguousarray(side_row, dtype=np.int64),
+            np.ascontiguousarray(side_up, dtype=np.int32),
+            np.ascontiguousarray(side_soft, dtype=np.int32),
+            np.ascontiguousarray(side_Z, dtype=float),
+            np.ascontiguousarray(side_z, dtype=float),
+            np.zeros(self.N * self.nu),
+            np.zeros(self.N * self.nu),
+        )
+        self._lib.ipm_work_size.restype = ctypes.c_long
+        self._lib.ipm_work_size.argtypes = [ctypes.c_long, ctypes.c_long]
+        self._ipm_work = np.zeros(int(self._lib.ipm_work_size(self.N, nsd)))
+        p = _IpmArgs()
+        p.nsd = nsd
+        for name, arr in zip(("row", "up", "soft", "Z", "z"), keep[:5], strict=True):
+            setattr(p, name, arr.ctypes.data if arr.size else None)
+        p.lbd, p.ubd, p.lg, p.ug = _ptr(lbd), _ptr(ubd), _ptr(lg), _ptr(ug)
+        p.wu, p.qu = _ptr(keep[5]), _ptr(keep[6])
+        p.work = _ptr(self._ipm_work)
+        p.slack = _ptr(slacks) if slacks.size else None
+        p.max_iter, p.tol = int(max_iter), float(tol)
+        p.start_zero = 1
+        for name, arr in (("fix", fix), ("act", act)):
+            if arr is not None and arr.dtype != np.int32:
+                raise ValueError(f"CCondenser.ipm_setup: {name} must be int32")
+            setattr(p, name, arr.ctypes.data if arr is not None and arr.size else None)
+        p.nact = int(nact)
+        self._ipm_args = p
+        self._ipm_ref = ctypes.byref(p)
+        self._ipm = self._lib.ipm
+        self._ipm.argtypes = [ctypes.c_void_p] * 6
+        self._ipm.restype = ctypes.c_int
+
+    def ipm(self, ptrs: tuple) -> int:
+        """The interior-point solve of the QP with Riccati sweeps (``ipm`` in
+        ``condense_kernel.c``) from the iterate in the forward buffers ``ptrs``
+        (:meth:`forward_pointers`): iterations used, 0 if it did not converge."""
+        a = self._args
+        a.wr, a.qr, a.br = _ptr(self.wr), _ptr(self.qr), _ptr(self.br)
+        a.ufix = a.gop = a.mu = None
+        try:
+            return int(self._ipm(ptrs[0], self._ipm_ref, *ptrs[1:5]))
+        finally:
+            a.wr = a.qr = a.br = a.wu = a.qu = None
 
     def step_pointers(
         self,

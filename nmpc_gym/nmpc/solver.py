@@ -90,6 +90,16 @@ SLACK_REG = 1e-6
 #: Bound / row violation accepted from the unconstrained Riccati solution before the
 #: QP solver is called instead (far below DAQP's default ``primal_tol = 1e-9``).
 FAST_TOL = 1e-10
+#: kink penalty of the Riccati active set: W = KINK_W z holds an L1 side at s = 0 to
+#: s <= 1 / KINK_W; KINK_EPS: tolerance of the multiplier box 0 <= lambda <= z (same
+#: constants in ``condense_kernel.c``)
+KINK_W = 1e4
+KINK_EPS = 1e-6
+#: augmented-Lagrangian refinement sweeps of the kinks (the residual shrinks by ~W each)
+KINK_REFINE = 2
+#: convergence tolerance of the Riccati interior-point path (complementarity and
+#: residuals, relative to the largest soft penalty)
+IPM_TOL = 1e-9
 
 
 class RTIStatus(str, Enum):
@@ -195,6 +205,11 @@ class RTISolver(Rebuildable):
             status) and ``fallback=True``; the new iterate is kept as warm start.
         c_glue: run the shortcut's forward sweep and checks in one compiled call
             (``False``: the numpy checks of before, kept for ``bench rti --compare``).
+        ipm_iters: iterations of the Riccati interior-point path (``daqp_condensed``
+            with the C kernel, ``ipm`` in ``condense_kernel.c``): when the active set
+            does not settle, the QP is solved by a primal-dual interior-point method
+            whose Newton steps are Riccati sweeps (``O(N)``, every soft side and bound
+            included); 0 goes to the dense QP instead.
         compiled_step: with the compiled preparation and the C kernel
             (``daqp_condensed``), run a plain RTI step (``sqp_iters=1``, no budget, no
             line search, no Levenberg-Marquardt) as *one* call into C: the kernel calls
@@ -229,6 +244,7 @@ class RTISolver(Rebuildable):
         time_budget_us: float | None = None,
         c_glue: bool = True,
         compiled_step: bool = True,
+        ipm_iters: int = 50,
     ) -> None:
         # issue 14: argument types first (TypeError), before anything is built
         for key, val in (("qp_solver", qp_solver), ("condensing", condensing)):
@@ -251,6 +267,7 @@ class RTISolver(Rebuildable):
         if qp_solver == "daqp_condensed" and not daqp_available():
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
         self.c_glue = bool(c_glue)
+        ipm_iters = as_int("ipm_iters", ipm_iters, 0, 1000, where="RTISolver")
         compiled_step = as_bool("compiled_step", compiled_step, where="RTISolver")
         self.levenberg_marquardt = float(levenberg_marquardt)
         if not (math.isfinite(self.levenberg_marquardt) and self.levenberg_marquardt >= 0):
@@ -487,15 +504,49 @@ class RTISolver(Rebuildable):
         self._side_Z = np.concatenate([self._Zl, self._Zu])
         self._side_z = np.concatenate([self._zl, self._zu])
         self._hard_rows = np.setdiff1d(np.arange(nbx, N * ng + ng_e), ab)
+        #: active sets of the Riccati path, kept from one sampling instant to the next
+        #: (shifted with the trajectory) as the next one's guess: per soft side 0 / 1 / 2
+        #: (inactive / penalised / at the kink), per input step -1 / 0 / 1 (at the lower
+        #: bound / free / at the upper bound); _as_warm[0]: the guess is valid
+        self._as_state = np.zeros(max(2 * nsr, 1), dtype=np.int32)
+        self._as_fix = np.zeros(nU, dtype=np.int32)
+        self._as_warm = np.zeros(1, dtype=np.int32)
+        # the side of the same row one stage later (the last stage and the terminal rows
+        # keep their own: the shift repeats the last node)
+        where = {(int(r), bool(u)): j for j, (r, u) in enumerate(zip(self._side_row, self._side_up))}
+        self._side_next = np.array(
+            [where.get((int(r) + ng, bool(u)), j) if int(r) + ng < N * ng else j
+             for j, (r, u) in enumerate(zip(self._side_row, self._side_up))],
+            dtype=np.int64,
+        )  # fmt: skip
         if self._cc is not None:
             self._side_s = np.zeros(max(2 * nsr, 1))
             self._afwd = self._cc.active_set_pointers(
                 self._fwd, self._side_row, self._side_up, self._side_Z, self._side_z,
                 self._lbdu, self._ubdu, self._lg, self._ug, self._hard_rows,
-                self._side_s[: 2 * nsr], self._riccati_iters, FAST_TOL,
+                self._side_s[: 2 * nsr], self._as_fix, self._as_state, self._as_warm,
+                self._riccati_iters, FAST_TOL,
             )  # fmt: skip
+        #: the Riccati interior-point path: every soft side (as above) and both sides of
+        #: every hard row (infinite bounds are skipped at run time)
+        self._ipm_iters = int(ipm_iters) if self._fast else 0
+        if self._cc is not None and self._ipm_iters:
+            hard = self._hard_rows
+            nh = hard.size
+            self._ipm_slack = np.zeros(2 * nsr + 2 * nh)
+            self._cc.ipm_setup(
+                np.concatenate([self._side_row, hard, hard]),
+                np.concatenate([self._side_up, np.zeros(nh, bool), np.ones(nh, bool)]),
+                np.concatenate([np.ones(2 * nsr, bool), np.zeros(2 * nh, bool)]),
+                np.concatenate([self._side_Z, np.zeros(2 * nh)]),
+                np.concatenate([self._side_z, np.zeros(2 * nh)]),
+                self._lbdu, self._ubdu, self._lg, self._ug, self._ipm_slack,
+                self._ipm_iters, IPM_TOL, self._as_fix, self._as_state, 2 * nsr,
+            )  # fmt: skip
+            self._ipm_keep = (np.zeros_like(self._dxb), np.zeros_like(self._dub),
+                              np.zeros_like(self._rowb))  # fmt: skip
         #: how the last QP was solved: "shortcut" (unconstrained Riccati),
-        #: "riccati_active_set", "qp" (dense condensed QP) or "none"
+        #: "riccati_active_set", "riccati_ipm", "qp" (dense condensed QP) or "none"
         self.last_path = "none"
 
         # -- one compiled call per RTI step (issue 9): the C kernel calls the generated
@@ -566,6 +617,7 @@ class RTISolver(Rebuildable):
         # shortcut's guess, so a replay after reset() is bit-identical
         self._backend.reset()
         self._fast_miss = True
+        self._as_warm[0] = 0
         self._cond_ready = False
         self._skip_shortcut = False
         self.last_path = "none"
@@ -820,6 +872,7 @@ class RTISolver(Rebuildable):
         if rc == 0:
             self._prepared = False
             self._fast_miss = False
+            self._as_warm[0] = 0
             self._ric_ok = self._finite = True
             self._time_prep = float(times[0])
             self.last_path = "shortcut"
@@ -1004,6 +1057,7 @@ class RTISolver(Rebuildable):
             t1 = time.perf_counter()
             if cc.shortcut(self._sfwd):
                 self._fast_miss = False
+                self._as_warm[0] = 0
                 self.last_path = "shortcut"
                 return RTIStatus.SUCCESS, self._dxb, self._dub, 0, (time.perf_counter() - t1) * 1e6
             tqp0 = (time.perf_counter() - t1) * 1e6
@@ -1023,6 +1077,7 @@ class RTISolver(Rebuildable):
                     )
                 if ok and _finite(du) and _finite(self._dxb):
                     self._fast_miss = False
+                    self._as_warm[0] = 0
                     self._dvf[:nU] = du
                     self._dvf[nU:] = 0.0
                     self.last_path = "shortcut"
@@ -1038,8 +1093,36 @@ class RTISolver(Rebuildable):
                     dvf[:nU] = self._dub
                     dvf[nU:] = self._side_s[: 2 * nsr]
                 self._fast_miss = False
+                self._as_warm[0] = 1
                 self.last_path = "riccati_active_set"
                 return RTIStatus.SUCCESS, self._dxb, self._dvf, 0, (time.perf_counter() - t1) * 1e6
+            self._as_warm[0] = 0
+            ipm_it = cc.ipm(self._fwd) if self._ipm_iters else 0
+            if ipm_it > 0:
+                dvf, nsr = self._dvf, self._nsr
+                # polish: the interior point's active sets (written into the guess of the
+                # active set) give the exact solution in a sweep or two if they are right
+                kx, ku, kr = self._ipm_keep
+                np.copyto(kx, self._dxb)
+                np.copyto(ku, self._dub)
+                np.copyto(kr, self._rowb)
+                self._as_warm[0] = 1
+                if self._riccati_iters and cc.active_set(self._afwd) > 0:
+                    dvf[:nU] = self._dub
+                    dvf[nU:] = self._side_s[: 2 * nsr]
+                else:
+                    np.copyto(self._dxb, kx)
+                    np.copyto(self._dub, ku)
+                    np.copyto(self._rowb, kr)
+                    dvf[:nU] = self._dub
+                    dvf[nU:] = self._ipm_slack[: 2 * nsr]
+                    self._as_warm[0] = 1 if self._riccati_iters else 0
+                    if self._riccati_iters:
+                        self._warm_from_qp(dvf, lbdu, ubdu)
+                self._fast_miss = False
+                self.last_path = "riccati_ipm"
+                tq = (time.perf_counter() - t1) * 1e6
+                return RTIStatus.SUCCESS, self._dxb, self._dvf, ipm_it, tq
             self._fast_miss = True
             tqp0 += (time.perf_counter() - t1) * 1e6
         self.last_path = "qp"
@@ -1060,7 +1143,29 @@ class RTISolver(Rebuildable):
         dx, dv = self._dxb, out.v
         if not (_finite(dx) and _finite(dv)):
             return RTIStatus.QP_FAILED, None, None, out.iters, tqp
+        if self._riccati_iters:
+            self._warm_from_qp(dv, lbdu, ubdu)
         return RTIStatus.SUCCESS, dx, dv, out.iters, tqp
+
+    def _warm_from_qp(self, dv: np.ndarray, lbdu: np.ndarray, ubdu: np.ndarray) -> None:
+        """The active sets of a dense-QP solution (rows in ``_rowb``), as the guess of
+        the Riccati path at the next sampling instant: inputs at a bound are fixed, sides
+        with a positive slack penalised, sides on their bound (no slack) at the kink."""
+        nU, nsr, tol = self._nU, self._nsr, 1e-8
+        du = dv[:nU]
+        fx = self._as_fix
+        fx[:] = 0
+        fx[du <= lbdu + tol] = -1
+        fx[du >= ubdu - tol] = 1
+        if nsr:
+            ab, up, rows = self._side_row, self._side_up, self._rowb
+            viol = np.where(up, rows[ab] - self._ug[ab], self._lg[ab] - rows[ab])
+            slack = dv[nU : nU + 2 * nsr]
+            st = self._as_state
+            st[: 2 * nsr] = np.where(
+                slack > tol, 1, np.where((viol > -tol) & (self._side_z > 0), 2, 0)
+            )
+        self._as_warm[0] = 1
 
     def _riccati_active_set(self, lbdu: np.ndarray, ubdu: np.ndarray) -> bool:
         """Solve the QP by Riccati sweeps on an active set (no dense QP), if it applies.
@@ -1068,24 +1173,32 @@ class RTISolver(Rebuildable):
         Two kinds of inequality are handled inside the Riccati recursion of the
         multiple-shooting QP (2.58), keeping its ``O(N)`` structure:
 
-        * **soft rows with** ``Z > 0`` (slack elimination): a violated side has
-          ``s = r - ub > 0`` (or ``lb - r``), so ``0.5 Z s^2 + z s`` is a quadratic
-          penalty on the linearised row ``r`` that the recursion absorbs into the
-          stage blocks (``H += Z C^T C``, :meth:`CCondenser.riccati`);
+        * **soft rows** (L1 ``z`` and L2 ``Z`` penalties on the slack, (2.58)): each
+          side (signed violation ``s = r - ub`` or ``lb - r`` of the linearised row
+          ``r``) is *inactive* (``s <= 0``, multiplier 0), *penalised* (``s > 0``: the
+          slack is eliminated, ``z s + Z s^2 / 2`` is a linear-quadratic penalty on
+          ``r`` that the recursion absorbs into the stage blocks, ``H += Z C^T C``,
+          :meth:`CCondenser.riccati`) or *at its kink* (``s = 0`` with multiplier
+          ``lambda`` in ``[0, z]``: the exact-penalty solution of an L1 side usually
+          sits there; the row is held as an equality by the quadratic penalty
+          ``W s^2 / 2``, ``W = KINK_W z``, so ``lambda = W s`` and the residual is
+          ``s <= 1 / KINK_W``);
         * **input bounds** (primal-dual active set): an active bound fixes the input
           step (zero gain, the bound as feed-forward; the free inputs minimise given
           it); its multiplier is the cost-to-go gradient ``mu`` w.r.t. that input,
           which must push against the bound (``mu <= 0`` at an upper bound).
 
         One iteration = one Riccati sweep + one forward sweep; the sets are updated
-        (penalised sides = sides violated at the iterate; fixed inputs released when
+        (inactive sides with ``s > 0`` go to the kink, or are penalised if ``z = 0``;
+        kinks are released when ``lambda < 0`` and penalised when ``lambda > z``;
+        penalised sides with ``s < 0`` return to the kink; fixed inputs are released when
         ``mu`` has the wrong sign, free inputs fixed when they violate a bound) until
-        they repeat: the iterate then satisfies the QP's KKT conditions exactly (the
-        semismooth Newton / primal-dual active-set method for this piecewise quadratic
-        problem). Returns False (the dense QP is solved instead) if a pure-L1 side
-        (its exact-penalty solution usually sits at the kink ``s = 0``, where the sets
-        alternate) or both sides of a row are violated, a hard row is violated, or the
-        sets do not settle within ``riccati_iters`` sweeps.
+        nothing changes: the iterate then satisfies the QP's KKT conditions (to the
+        kink residual) — the primal-dual active-set / semismooth Newton method for this
+        piecewise quadratic problem, with the box ``0 <= lambda <= z`` of the L1
+        multipliers. Returns False (the dense QP is solved instead) if both sides of a
+        row are active, a hard row is violated, or the sets do not settle within
+        ``riccati_iters`` sweeps. Same arithmetic as ``active_set`` in the C kernel.
         """
         cc = self._cc
         assert cc is not None
@@ -1095,39 +1208,34 @@ class RTISolver(Rebuildable):
         du, mu, ufix = self._dub, cc.mu, cc.ufix
         tol = FAST_TOL
         soft = nsr > 0
+        ab, up = self._side_row, self._side_up
+        Zs, zs = self._side_Z, self._side_z
+        warm = bool(self._as_warm[0])
         if soft:
-            ab, up = self._side_row, self._side_up
             wr, qr, br = cc.wr, cc.qr, cc.br
-        fix_lo = du < lbdu - tol
-        fix_hi = (du > ubdu + tol) & ~fix_lo
-        act = np.zeros(0, dtype=bool)
-        viol = np.zeros(0)
-        first = True
+            b = np.where(up, ug[ab], lg[ab])
+            viol = np.where(up, rows[ab] - b, b - rows[ab])
+            # 0 inactive, 1 penalised, 2 at the kink
+            if warm:  # the previous sampling instant's sets, shifted
+                state = self._as_state[: 2 * nsr].copy()
+            else:
+                state = np.where(viol > tol, np.where(zs > 0, 2, 1), 0)
+        if warm:
+            fix_lo, fix_hi = self._as_fix < 0, self._as_fix > 0
+        else:
+            fix_lo = du < lbdu - tol
+            fix_hi = (du > ubdu + tol) & ~fix_lo
         for _ in range(self._riccati_iters):
-            changed = first
-            first = False
             if soft:
-                r = rows[ab]
-                b = np.where(up, ug[ab], lg[ab])
-                viol = np.where(up, r - b, b - r)
-                act_new = viol > tol
-                if act.size == 0 or not np.array_equal(act_new, act):
-                    changed = True
-                act = act_new
-            if not changed:
-                break
-            nfix = bool(fix_lo.any() or fix_hi.any())
-            if soft:
-                if np.any(act & (self._side_Z <= 0)):
-                    return False  # a pure L1 side: needs the QP's slack column
                 wr[:] = 0.0
                 qr[:] = 0.0
-                ia = np.nonzero(act)[0]
+                ia = np.nonzero(state)[0]
                 sel = ab[ia]
                 if np.unique(sel).size != sel.size:
                     return False  # both sides of one row (lb = ub): leave it to the QP
-                wr[sel] = self._side_Z[ia]
-                qr[sel] = np.where(up[ia], self._side_z[ia], -self._side_z[ia])
+                kink = state[ia] == 2
+                wr[sel] = np.where(kink, KINK_W * zs[ia], Zs[ia])
+                qr[sel] = np.where(kink, 0.0, np.where(up[ia], zs[ia], -zs[ia]))
                 br[sel] = b[ia]
             ufix[:] = np.nan
             ufix[fix_lo] = lbdu[fix_lo]
@@ -1135,20 +1243,59 @@ class RTISolver(Rebuildable):
             if not cc.riccati(penalised=soft, fixed=True):
                 return False
             cc.forward_mu(self._fwd)
+            changed = False
+            if soft:
+                viol = np.where(up, rows[ab] - b, b - rows[ab])
+                lam = KINK_W * viol  # lambda / z at a kink
+                new = state.copy()
+                new[(state == 0) & (viol > tol)] = 9
+                new[(state == 1) & (viol < -tol)] = 8
+                new[(state == 2) & (lam < -KINK_EPS)] = 0
+                new[(state == 2) & (lam > 1.0 + KINK_EPS)] = 1
+                new = np.where(new == 9, np.where(zs > 0, 2, 1), new)
+                new = np.where(new == 8, np.where(zs > 0, 2, 0), new)
+                # one active side per row (lb < ub): the more violated one
+                both = (new[:nsr] > 0) & (new[nsr:] > 0)
+                if both.any():
+                    lo_more = viol[:nsr] >= viol[nsr:]
+                    new[nsr:][both & lo_more] = 0
+                    new[:nsr][both & ~lo_more] = 0
+                changed = not np.array_equal(new, state)
+                state = new
             # input bounds: release wrong-signed multipliers, fix violations
             rel_lo = fix_lo & (mu < -tol)
             rel_hi = fix_hi & (mu > tol)
             free = ~(fix_lo | fix_hi)
-            add_lo = free & (du < lbdu - tol)
-            add_hi = free & (du > ubdu + tol)
-            if nfix or add_lo.any() or add_hi.any():
-                new_lo = (fix_lo & ~rel_lo) | add_lo
-                new_hi = (fix_hi & ~rel_hi) | add_hi
-                if not (np.array_equal(new_lo, fix_lo) and np.array_equal(new_hi, fix_hi)):
-                    fix_lo, fix_hi = new_lo, new_hi
-                    first = True  # another sweep with the new fixed set
+            new_lo = (fix_lo & ~rel_lo) | (free & (du < lbdu - tol))
+            new_hi = (fix_hi & ~rel_hi) | (free & (du > ubdu + tol))
+            if not (np.array_equal(new_lo, fix_lo) and np.array_equal(new_hi, fix_hi)):
+                fix_lo, fix_hi = new_lo, new_hi
+                changed = True
+            if not changed:
+                break
         else:
             return False
+        if soft and np.any(state == 2):
+            # augmented-Lagrangian refinement of the kinks (the force of the last sweep
+            # as the linear term: the residual lambda / W shrinks by ~W per sweep), then
+            # every set checked again
+            kr = ab[state == 2]
+            for _ in range(KINK_REFINE):
+                qr[kr] += wr[kr] * (rows[kr] - br[kr])
+                if not cc.riccati(penalised=True, fixed=True):
+                    return False
+                cc.forward_mu(self._fwd)
+            viol = np.where(up, rows[ab] - b, b - rows[ab])
+            f = wr[ab] * (rows[ab] - br[ab]) + qr[ab]
+            lamz = np.where(up, f, -f) / np.where(zs > 0, zs, 1.0)
+            if (
+                np.any((state == 0) & (viol > tol))
+                or np.any((state == 1) & (viol < -tol))
+                or np.any((state == 2) & ((lamz < -KINK_EPS) | (lamz > 1.0 + KINK_EPS)))
+                or np.any(fix_lo & (mu < -tol))
+                or np.any(fix_hi & (mu > tol))
+            ):
+                return False
         if not (np.all(du >= lbdu - tol) and np.all(du <= ubdu + tol)):
             return False
         hard = self._hard_rows
@@ -1161,10 +1308,12 @@ class RTISolver(Rebuildable):
         # exact bound values for the fixed inputs (the sweep reproduces them to round-off)
         np.copyto(du, lbdu, where=fix_lo)
         np.copyto(du, ubdu, where=fix_hi)
+        self._as_fix[:] = np.where(fix_lo, -1, np.where(fix_hi, 1, 0))
         dvf = self._dvf
         dvf[:nU] = du
         if soft:
-            s = np.where(act, viol, 0.0)
+            self._as_state[: 2 * nsr] = state
+            s = np.where((state > 0) & (viol > 0), viol, 0.0)
             dvf[nU : nU + nsr] = s[:nsr]
             dvf[nU + nsr :] = s[nsr:]
         return True
@@ -1317,6 +1466,10 @@ class RTISolver(Rebuildable):
         self._X[:, :-1] = self._X[:, 1:]
         self._U[:, :-1] = self._U[:, 1:]
         self._prepared = False
+        if self._as_warm[0]:  # the active sets move with the trajectory
+            st, fx, nu = self._as_state, self._as_fix, self.nu
+            st[: self._side_next.size] = st[self._side_next]
+            fx[:-nu] = fx[nu:].copy()
         if self._backend_shift is not None:
             self._backend_shift()
 
@@ -1324,6 +1477,7 @@ class RTISolver(Rebuildable):
         self, status: RTIStatus, t0: float, tqp: float, iters: int, shift: bool | None
     ) -> RTIResult:
         """Never crash: the current iterate (= shifted previous solution) gives ``u0``."""
+        self._as_warm[0] = 0
         if not (np.all(np.isfinite(self._X)) and np.all(np.isfinite(self._U))):
             x_ok = self._X[:, 0] if np.all(np.isfinite(self._X[:, 0])) else None
             self.reset(x_ok)
