@@ -513,12 +513,12 @@ class RTISolver(Rebuildable):
         self._as_warm = np.zeros(1, dtype=np.int32)
         # the side of the same row one stage later (the last stage and the terminal rows
         # keep their own: the shift repeats the last node)
-        where = {(int(r), bool(u)): j for j, (r, u) in enumerate(zip(self._side_row, self._side_up))}
+        sides = list(zip(self._side_row.tolist(), self._side_up.tolist(), strict=True))
+        where = {side: j for j, side in enumerate(sides)}
         self._side_next = np.array(
-            [where.get((int(r) + ng, bool(u)), j) if int(r) + ng < N * ng else j
-             for j, (r, u) in enumerate(zip(self._side_row, self._side_up))],
+            [where.get((r + ng, u), j) if r + ng < N * ng else j for j, (r, u) in enumerate(sides)],
             dtype=np.int64,
-        )  # fmt: skip
+        )
         if self._cc is not None:
             self._side_s = np.zeros(max(2 * nsr, 1))
             self._afwd = self._cc.active_set_pointers(
