@@ -123,7 +123,8 @@ def test_safety_filter_over_a_normalized_env_filters_the_same():
             states.append(info["state"])
             assert abs(info["safety_filter"]["proposed"][0]) == pytest.approx(0.4)
         traj[normalize] = np.array(states)
-    np.testing.assert_allclose(traj[True], traj[False], rtol=0, atol=1e-9)
+    # equal up to the QP's accuracy (the interior-point path stops at IPM_TOL)
+    np.testing.assert_allclose(traj[True], traj[False], rtol=0, atol=1e-7)
     assert np.max(np.abs(traj[True][:, 2])) > 3.0  # the bang-bang really moved it
 
 
