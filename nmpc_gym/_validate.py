@@ -164,6 +164,19 @@ def as_vector(
         ValueError: for a wrong shape, ragged nesting, NaN, infinities (unless
             ``allow_inf``), numbers too large for a float, or entries out of range.
     """
+    if (  # fast path (control loops): an exact-shape float64 vector without range limits
+        type(value) is np.ndarray
+        and value.dtype == np.float64
+        and value.ndim == 1
+        and (n is None or value.shape[0] == n)
+        and value.size >= 1
+        and type(lo) is float
+        and type(hi) is float
+        and lo == -math.inf
+        and hi == math.inf
+        and (allow_nan or (not np.isnan(value).any() if allow_inf else np.isfinite(value).all()))
+    ):
+        return value.copy()
     pre = _prefix(where)
     shape_s = f"({n},)" if n is not None else "(n,)"
     if value is None or isinstance(value, str | bytes | Mapping | set | frozenset):

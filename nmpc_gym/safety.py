@@ -220,6 +220,7 @@ class SafetyFilter(Rebuildable):
             self._hold_runs.append((start, stop, BufferedFunction(F)))
             start = stop
         self._t_nodes = np.concatenate([[0.0], np.cumsum(h)])
+        self._shift_cache: tuple | None = None
         self._lbu = np.asarray(ocp.lbu, dtype=float)
         self._ubu = np.asarray(ocp.ubu, dtype=float)
         self._idxbx = np.asarray(ocp.idxbx, dtype=int)
@@ -494,13 +495,17 @@ class SafetyFilter(Rebuildable):
 
     def _shift_by_period(self, res: RTIResult) -> None:
         """Warm start: the new solution shifted by one period (states interpolated)."""
-        t = self._t_nodes
-        tq = np.minimum(t + self.period, t[-1])
-        Xw = np.empty_like(res.x)
-        for i in range(Xw.shape[1]):
-            Xw[:, i] = np.interp(tq, t, res.x[:, i])
-        k = np.minimum(np.searchsorted(t, tq[:-1], side="right") - 1, self.ocp.N - 1)
-        self.solver.init_trajectory(Xw, res.u[k])
+        cache = self._shift_cache
+        if cache is None or cache[0] != self.period:  # linear interpolation weights
+            t = self._t_nodes
+            tq = np.minimum(t + self.period, t[-1])
+            i0 = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, t.size - 2)
+            w = ((tq - t[i0]) / (t[i0 + 1] - t[i0]))[:, None]
+            k = np.minimum(np.searchsorted(t, tq[:-1], side="right") - 1, self.ocp.N - 1)
+            cache = self._shift_cache = (self.period, i0, i0 + 1, w, 1.0 - w, k)
+        _, i0, i1, w, w0, k = cache
+        X = res.x
+        self.solver.init_trajectory(X[i0] * w0 + X[i1] * w, res.u[k])
 
     def _reference_feasible(self) -> bool:
         """Whether the current reference satisfies the state bounds and the nonlinear

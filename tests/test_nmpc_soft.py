@@ -200,6 +200,58 @@ def test_closed_loop_paths_agree_step_by_step(slack):
     assert osqp_ok >= 50
 
 
+@pytest.mark.parametrize("slack", ["l2", "l1", "hard"])
+def test_riccati_interior_point_equals_the_dense_qp_step_by_step(slack):
+    """The Riccati interior-point path alone (no active set) solves the same QPs as the
+    dense DAQP QP: cart-pole against its soft (L1 / L2) or hard state limits with
+    saturating inputs, synchronised iterates; the IPM path is the one taken."""
+    if slack == "hard":
+        ocp = OCP(
+            _cartpole_f(), N=20, dt=0.02, W=[10, 10, 1, 1, 0.1], W_e=[10, 10, 1, 1],
+            lbu=[-4.0], ubu=[4.0], idxbx=[0, 2], lbx=[-1.0, -1.5], ubx=[1.0, 1.5],
+            yref=[1.5, 0, 0, 0, 0], yref_e=[1.5, 0, 0, 0],
+        )  # fmt: skip
+    else:
+        ocp = cartpole_soft_ocp(slack=slack)
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    a = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=0, ipm_iters=50)
+    b = RTISolver(ocp, condensing="c", codegen=False, riccati_iters=0, ipm_iters=0)
+    c = RTISolver(ocp, condensing="c", codegen=False)  # active set, IPM, polish
+    F = ocp.discrete_dynamics()
+    x = np.zeros(4)
+    paths, iters = [], []
+    for k in range(60):
+        b.init_trajectory(a.X, a.U)
+        c.init_trajectory(a.X, a.U)
+        U0 = a.U.copy()
+        ra, rb, rc = a.step(x), b.step(x), c.step(x)
+        if slack == "hard":  # the same QP objective (b's dense QP: inputs only)
+            H, f = b._Hqp, b._fqp
+            va, vb = (ra.u - U0).ravel(), (rb.u - U0).ravel()
+            Ja, Jb = 0.5 * va @ H @ va + f @ va, 0.5 * vb @ H @ vb + f @ vb
+            assert Ja <= Jb + 1e-7 * (1.0 + abs(Jb)), (k, Ja, Jb)
+        assert ra.status == rb.status == rc.status == "success", k
+        paths.append(a.last_path)
+        if a.last_path == "riccati_ipm":
+            iters.append(ra.qp_iter)
+        # the interior point stops at IPM_TOL: a weakly active row (tiny multiplier)
+        # keeps a small distance mu / lambda from its bound
+        # (hard rows: a nearly flat last input moves by ~1e-4 at the same objective)
+        tol = 1e-3 if slack == "hard" else 1e-5
+        np.testing.assert_allclose(ra.u, rb.u, atol=tol, err_msg=f"step {k}")
+        np.testing.assert_allclose(ra.su, rb.su, atol=1e-5)
+        np.testing.assert_allclose(ra.sl, rb.sl, atol=1e-5)
+        # default: active set, else the interior point polished by the active set on its
+        # sets (exact where the active set applies; active hard rows keep the IPM's)
+        np.testing.assert_allclose(rc.u, rb.u, atol=tol, err_msg=f"step {k}")
+        x = np.asarray(F(x, ra.u0, np.zeros(0), 0.02)).ravel()
+    assert paths.count("riccati_ipm") >= 10, paths  # the limits were active
+    assert "qp" not in paths
+    assert 0 < max(iters) <= 50
+    if slack != "hard":
+        assert max(np.max(ra.su), np.max(ra.sl)) > 1e-3
+
+
 @pytest.mark.parametrize("riccati_iters, ipm_iters", [(10, 50), (0, 0), (0, 50)])
 @pytest.mark.parametrize("slack", ["l2", "l1"])
 def test_c_kernel_sqp_matches_ipopt_on_every_path(slack, riccati_iters, ipm_iters):

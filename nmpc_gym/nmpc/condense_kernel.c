@@ -68,6 +68,9 @@ typedef struct {
     /* optional input penalties of riccati() (NULL: none), N NU values each:
      * 0.5 wu_i du_i^2 + qu_i du_i (the barrier model of the input bounds in ipm()) */
     const double *wu, *qu;
+    /* optional stores of riccati() (NULL: none) for riccati_vec(): the cost-to-go
+     * Hessians P_{k+1} (N NX NX) and the Cholesky factors of R + B^T P B (N NU NU) */
+    double *Ps, *Ls;
 } cond_args;
 
 long work_size(long N) {
@@ -392,6 +395,7 @@ int riccati(cond_args *a) {
                 gm[NX + i] += a->qu[k * NU + i];
             }
         }
+        if (a->Ps) memcpy(a->Ps + k * NX * NX, P, sizeof(double) * NX * NX);
         stage_products(P, p, Mk, PA, PB, y);
         double Rb[NU * NU], Sb[NU * NX], rb[NU]; /* column-major */
         v4d Atp[NX * NV], Btp[NX * NVU];
@@ -448,6 +452,7 @@ int riccati(cond_args *a) {
                 Rb[i + j * NU] = s / d;
             }
         }
+        if (a->Ls) memcpy(a->Ls + k * NU * NU, Rb, sizeof(double) * NU * NU);
         /* K = -Rb^{-1} Sb, kff = -Rb^{-1} rb (columns of Sb, then rb) */
         double *K = a->K + k * NU * NX, *kf = a->kff + k * NU;
         double X[NU * (NX + 1)];
@@ -498,6 +503,78 @@ int riccati(cond_args *a) {
             }
         double *t = P; P = Pn; Pn = t;
         t = p; p = pn; pn = t;
+    }
+    return 0;
+}
+
+/* The gradient-only Riccati sweep: with the Hessians (P_{k+1}, the factors of
+ * R + B^T P B and the gains K) of the last riccati() call with a->Ps/Ls set, and new
+ * linear terms (a->qr, a->qu; a->wr, a->wu unchanged), only the feed-forward changes:
+ *   y = P_{k+1} c + p,  rb = r + B^T y,  kff = -(R + B^T P B)^{-1} rb,
+ *   p <- q + A^T y + K^T rb   (S_b^T kff = K^T rb, as K = -(R + B^T P B)^{-1} S_b),
+ * O(N (nx^2 + nx nu)) instead of O(N nx^3). No fixed inputs. */
+static void grad_rows(const cond_args *a, long r0, int nr, int n, const double *gk,
+                      const double *Ck, const double *vk, double *gm) {
+    for (int j = 0; j < n; ++j) gm[j] = gk[j];
+    if (!a->wr) return;
+    for (int i = 0; i < nr; ++i) {
+        const double wi = a->wr[r0 + i], qi = a->qr[r0 + i];
+        if (wi == 0.0 && qi == 0.0) continue;
+        const double e = wi * (vk[i] - a->br[r0 + i]) + qi;
+        for (int j = 0; j < n; ++j) gm[j] += Ck[i + j * nr] * e;
+    }
+}
+
+int riccati_vec(cond_args *a) {
+    const long N = a->N;
+    double p[NX], pn[NX], y[NX];
+    if (NGE > 0) grad_rows(a, N * NG, NGE, NX, a->ge, a->Ce, a->ve, p);
+    else for (int i = 0; i < NX; ++i) p[i] = a->ge[i];
+    for (long k = N - 1; k >= 0; --k) {
+        const double *Mk = a->M + k * NX * (NW + 1);
+        const double *P = a->Ps + k * NX * NX;
+        const double *L = a->Ls + k * NU * NU;
+        double gm[NW];
+        if (NG > 0) grad_rows(a, k * NG, NG, NW, a->g + k * NW, a->C + k * NG * NW, a->v + k * NG, gm);
+        else for (int j = 0; j < NW; ++j) gm[j] = a->g[k * NW + j];
+        if (a->qu)
+            for (int i = 0; i < NU; ++i) gm[NX + i] += a->qu[k * NU + i];
+        const double *c = Mk + NW * NX;
+        for (int i = 0; i < NX; ++i) y[i] = p[i];
+        for (int l = 0; l < NX; ++l) {
+            const double cl = c[l];
+            for (int i = 0; i < NX; ++i) y[i] += P[i + l * NX] * cl;
+        }
+        double rb[NU], col[NU];
+        for (int i = 0; i < NU; ++i) {
+            double sum = gm[NX + i];
+            const double *Bi = Mk + (NX + i) * NX;
+            for (int l = 0; l < NX; ++l) sum += Bi[l] * y[l];
+            rb[i] = sum;
+            col[i] = sum;
+        }
+        for (int i = 0; i < NU; ++i) { /* L z = rb, L^T x = z */
+            double sum = col[i];
+            for (int l = 0; l < i; ++l) sum -= L[i + l * NU] * col[l];
+            col[i] = sum / L[i + i * NU];
+        }
+        for (int i = NU - 1; i >= 0; --i) {
+            double sum = col[i];
+            for (int l = i + 1; l < NU; ++l) sum -= L[l + i * NU] * col[l];
+            col[i] = sum / L[i + i * NU];
+        }
+        double *kf = a->kff + k * NU;
+        for (int i = 0; i < NU; ++i) kf[i] = -col[i];
+        if (k == 0) break;
+        const double *K = a->K + k * NU * NX;
+        for (int j = 0; j < NX; ++j) {
+            double sum = gm[j];
+            const double *Aj = Mk + j * NX;
+            for (int l = 0; l < NX; ++l) sum += Aj[l] * y[l];
+            for (int i = 0; i < NU; ++i) sum += K[i * NX + j] * rb[i];
+            pn[j] = sum;
+        }
+        for (int j = 0; j < NX; ++j) p[j] = pn[j];
     }
     return 0;
 }
@@ -775,8 +852,8 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
  *   dg = g(w+) - g(w),  ds = e - lam dg / (t D),  dt = dg + ds + rp,
  *   dlam = (rc1 - lam dt) / t,  dnu = (rc2 - nu ds) / s.
  * The QP's equations are linear, so the step w <- w + alpha (w+ - w) scales every
- * linear residual by (1 - alpha). Converged when mu, |rp|, |rs| and the dual residual
- * factor prod(1 - alpha) are below tol (relative to the penalty scale).
+ * linear residual by (1 - alpha). Converged when mu < tol (relative to the largest L1
+ * penalty) and |rp|, |rs| and the dual residual factor prod(1 - alpha) are below IPM_RES.
  *
  * In/out: dx, du, rows hold the iterate (in: any start, e.g. the shortcut's step; out:
  * the QP's solution), slack (nsd) the slacks. Returns the iterations (> 0) or 0 (not
@@ -801,7 +878,10 @@ typedef struct {
      * (a side or bound is active where t < lam, a slack positive where s > nu) */
     int *fix, *act;
     long nact;
+    double *Ps, *Ls;           /* N NX NX, N NU NU work: the factors of the predictor */
 } ipm_args;
+
+#define IPM_RES 1e-9
 
 long ipm_work_size(long N, long nsd) {
     const long m = nsd + 2 * N * NU;
@@ -900,8 +980,11 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
             if (sj) rsmax = fmax(rsmax, fabs(p->z[j] + p->Z[j] * s[j] - lam[j] - nu[j]));
         }
         mu /= (double)mact;
-        if (it > 0 && mu < p->tol * zmax && rpmax < p->tol && rsmax < p->tol * zmax &&
-            rho_d < p->tol)
+        /* complementarity to tol (relative to the multipliers' scale: it bounds how far a
+         * weakly active side stays from its bound, mu / lambda), the linear residuals
+         * (which the full steps near the end zero) to IPM_RES */
+        if (it > 0 && mu < p->tol * zmax && rpmax < IPM_RES && rsmax < IPM_RES * zmax &&
+            rho_d < IPM_RES)
             break;
         memcpy(dx_c, dx, sizeof(double) * ndx);
         memcpy(du_c, du, sizeof(double) * nU);
@@ -951,7 +1034,16 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
                 r2[j] = rc2;
             }
             a->wu = wu; a->qu = qu;
-            const int rc = riccati(a);
+            int rc;
+            if (pass == 0) { /* factorise (and keep the factors for the corrector) */
+                a->Ps = p->Ps; a->Ls = p->Ls;
+                rc = riccati(a);
+                a->Ps = a->Ls = 0;
+            } else {
+                a->Ps = p->Ps; a->Ls = p->Ls;
+                rc = riccati_vec(a);
+                a->Ps = a->Ls = 0;
+            }
             a->wu = a->qu = 0;
             if (rc != 0) return 0;
             forward(a, dx0, dx, du, rows, 1);

@@ -274,7 +274,7 @@ class _CondArgs(ctypes.Structure):
         )
     ] + [(n, ctypes.c_long) for n in ("N", "ldh", "lda", "skip")]
     _fields_ += [(n, ctypes.c_void_p) for n in ("wr", "qr", "br", "ufix", "gop", "mu")]
-    _fields_ += [(n, ctypes.c_void_p) for n in ("wu", "qu")]
+    _fields_ += [(n, ctypes.c_void_p) for n in ("wu", "qu", "Ps", "Ls")]
 
 
 class _IpmArgs(ctypes.Structure):
@@ -288,6 +288,7 @@ class _IpmArgs(ctypes.Structure):
         + [("start_zero", ctypes.c_long)]
         + [(n, ctypes.c_void_p) for n in ("fix", "act")]
         + [("nact", ctypes.c_long)]
+        + [(n, ctypes.c_void_p) for n in ("Ps", "Ls")]
     )
 
 
@@ -649,6 +650,9 @@ class CCondenser:
                 raise ValueError(f"CCondenser.ipm_setup: {name} must be int32")
             setattr(p, name, arr.ctypes.data if arr is not None and arr.size else None)
         p.nact = int(nact)
+        self._ipm_P = np.zeros(self.N * self.nx * self.nx)
+        self._ipm_L = np.zeros(self.N * self.nu * self.nu)
+        p.Ps, p.Ls = _ptr(self._ipm_P), _ptr(self._ipm_L)
         self._ipm_args = p
         self._ipm_ref = ctypes.byref(p)
         self._ipm = self._lib.ipm

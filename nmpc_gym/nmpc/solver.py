@@ -97,9 +97,11 @@ KINK_W = 1e4
 KINK_EPS = 1e-6
 #: augmented-Lagrangian refinement sweeps of the kinks (the residual shrinks by ~W each)
 KINK_REFINE = 2
-#: convergence tolerance of the Riccati interior-point path (complementarity and
-#: residuals, relative to the largest soft penalty)
-IPM_TOL = 1e-9
+#: complementarity tolerance of the Riccati interior-point path, relative to the largest
+#: L1 penalty: it bounds how far a weakly active row stays from its bound (mu / lambda),
+#: (cart-pole, inputs vs the dense QP: 1e-9 left up to 5e-3, 1e-12 <= 1e-5; at 1e-13 the
+#: barrier weights lambda / t ~ 1e19 break the sweeps down: tighter is not better)
+IPM_TOL = 1e-12
 
 
 class RTIStatus(str, Enum):
