@@ -363,8 +363,10 @@ class SafetyFilter(Rebuildable):
             self._yref[:, nx:] = self._U
             self.solver.set_reference(self._yref, self._X[-1])
             feasible = self.warm_start == "auto" and self._reference_feasible()
-            if self.warm_start == "reference" or feasible or (
-                not self._initialised and self.warm_start == "shift"
+            if (
+                self.warm_start == "reference"
+                or feasible
+                or (not self._initialised and self.warm_start == "shift")
             ):
                 self.solver.init_trajectory(self._X, np.clip(self._U, self._lbu, self._ubu))
                 self._initialised = True
