@@ -12,11 +12,17 @@
   the QP, take the full step and shift the trajectory (thesis sec. 2.5).
 
 With ``daqp_condensed`` and the compiled kernel the QP (2.58) is solved by the first of
-three exact paths that applies (``RTISolver.last_path``): the unconstrained Riccati
-recursion (no inequality active), the Riccati active set (active input bounds fixed,
-violated L2 soft rows as eliminated slacks, :meth:`RTISolver._riccati_active_set`), or
-the condensed QP (2.37) in the ``N nu`` inputs with slack variables only on demand
-(:class:`~nmpc_gym.nmpc.qp.DAQPDense`). Options for robustness far from the solution
+four paths that applies (``RTISolver.last_path``), the first three ``O(N)`` Riccati
+recursions: the unconstrained Riccati recursion (``"shortcut"``: no inequality active);
+the Riccati active set (``"riccati_active_set"``: active input bounds fixed, violated
+soft sides as eliminated slacks, exact-L1 sides at their kink held as equalities with
+their multiplier checked in ``[0, z]``, warm-started from the previous sampling
+instant's sets shifted with the trajectory; :meth:`RTISolver._riccati_active_set`);
+a primal-dual interior-point method whose Newton steps are Riccati sweeps
+(``"riccati_ipm"``: Mehrotra predictor-corrector over every soft side, hard row and input
+bound, its solution polished by the active set on the sets it identifies; ``ipm`` in
+``condense_kernel.c``); or the condensed QP (2.37) in the ``N nu`` inputs with slack
+variables only on demand (``"qp"``, :class:`~nmpc_gym.nmpc.qp.DAQPDense`). Options for robustness far from the solution
 (Levenberg-Marquardt, merit line search, several SQP iterations under a time budget,
 the deadline rule of sec. 7.5.4) are off by default: plain RTI as in the thesis.
 
