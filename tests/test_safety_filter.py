@@ -627,3 +627,26 @@ def test_solver_options_reach_the_solver_and_clashes_are_refused():
     assert f.solver.sqp_iters == 2
     with pytest.raises(ValueError, match="solver_options"):
         make(solver_options={"codegen": True})
+
+
+def test_exact_l1_action_filter_stays_on_the_riccati_paths():
+    """The Pendubot action filter's exact-L1 velocity limits under bang-bang proposals of
+    1e3 N m: the QPs are solved by the O(N) Riccati paths (active set with the L1 kinks,
+    or the interior point), not the dense QP (before: every step), and the limits hold."""
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=None)
+    env = NMPCSafetyFilter(raw)
+    solver = env.solver
+    dq_max = np.asarray(raw.unwrapped.dq_max)
+    rng = np.random.default_rng(3)
+    env.reset(seed=3)
+    paths, excess, sign = [], 0.0, 1.0
+    for k in range(400):
+        if k % 25 == 0:
+            sign = float(rng.choice([-1.0, 1.0]))
+        *_, info = env.step(np.array([1e3 * sign]))
+        paths.append(solver.last_path)
+        excess = max(excess, float(np.max(np.abs(info["state"][2:]) - dq_max)))
+        assert not info["safety_filter"]["fallback"]
+    assert excess <= 0.05
+    assert paths.count("qp") <= 4, paths.count("qp")
+    assert paths.count("riccati_active_set") >= 100  # the warm-started kinks settle
