@@ -57,6 +57,14 @@ class MikroKopterPreset(QuadrotorPreset):
         scale = np.concatenate([np.full(model.nx, 1e-3), np.full(model.nu, 1.0)])
         return {"W": np.diag(scale), "W_e": np.diag(np.full(model.nx, 1e-3))}
 
+    def rotor_speed_max(self, model: MikroKopter) -> float:  # type: ignore[override]
+        """The Table-7.1 rotor-speed bound ``omega_max`` (the model's state limit)."""
+        return float(np.min(model.state_limits.ub))
+
+    def actuator_lag(self, model: MikroKopter) -> float:  # type: ignore[override]
+        """The rotor time constant at hover (44 ms): the thrust lags the torque input."""
+        return model.rotor_time_constant
+
     def envelope_options(self, model: MikroKopter, limits: FlightLimits) -> dict[str, Any]:
         opts = super().envelope_options(model, limits)
         # keep the rotors away from a stall: Omega >= rotor_min * hover speed
