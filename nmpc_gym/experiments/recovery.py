@@ -66,10 +66,13 @@ __all__ = [
     "CONTROLLERS",
     "DT",
     "Schedule",
+    "checkpoint_policy",
     "format_table",
+    "interval_times",
     "main",
     "make_schedule",
     "parse_params",
+    "rank_checkpoints",
     "run_controller",
     "run_metrics",
     "ustar",
@@ -272,11 +275,12 @@ def build_controller(
     filtered: bool,
     libraries: dict[bool, SwingUpLibrary],
     codegen: bool = True,
-    global_policy: str = GLOBAL_POLICY,
+    global_policy: Any = GLOBAL_POLICY,
 ) -> Any:
     """The controller ``name`` of :data:`CONTROLLERS` for ``model`` at period ``dt``;
     ``ddpg-global`` runs ``global_policy`` (a shipped name or a training run directory,
-    e.g. one retrained for this robot with ``nmpc-gym train ddpg --params ...``)."""
+    e.g. one retrained for this robot with ``nmpc-gym train ddpg --params ...``, or a
+    loaded :class:`~nmpc_gym.policies.ReferencePolicy`, e.g. a training checkpoint)."""
     from nmpc_gym.experiments.swingup import _SwingUpController
     from nmpc_gym.policies import load_policy
     from nmpc_gym.presets.pendubot import pendubot_lqr, pendubot_switch
@@ -286,9 +290,8 @@ def build_controller(
     if name == "lqr":
         return _LQROnly(lqr, switch)
     if name in ("ddpg", "ddpg-global"):
-        pol = load_policy(
-            "pendubot-ddpg" if name == "ddpg" else global_policy, model=model, codegen=codegen
-        )
+        src = "pendubot-ddpg" if name == "ddpg" else global_policy
+        pol = load_policy(src, model=model, codegen=codegen) if isinstance(src, str) else src
         hold = round(pol.dt / dt) if pol.dt else 1
         return _SwingUpController(pol, lqr, switch, hold=max(1, hold))
     if name == "library":
@@ -328,7 +331,7 @@ def run_controller(
     dt: float = DT,
     codegen: bool = True,
     bar: Any = None,
-    global_policy: str = GLOBAL_POLICY,
+    global_policy: Any = GLOBAL_POLICY,
 ) -> Run:
     """Simulate ``name`` (behind the safety filter if ``filtered``) over ``schedule``.
 
@@ -429,6 +432,7 @@ def run_metrics(
     dq_max = np.asarray(p.dq_max)
     viol = np.maximum(np.abs(dq) - dq_max, 0.0).max(axis=0)
     uptime = float(up.mean())
+    times = interval_times(run, model, schedule) if schedule is not None else None
     return {
         "controller": run.controller,
         "filtered": run.filtered,
@@ -450,7 +454,97 @@ def run_metrics(
         "cpu_us_median": float(np.median(run.cpu_us)),
         "cpu_us_p99": float(np.percentile(run.cpu_us, 99)),
         "fallbacks": run.fallbacks,
+        "up_from": None if times is None else times["up_from"],
+        "first_up": None if times is None else times["first_up"],
+        "drops": None if times is None else times["drops"],
+        "t_up_star": None if limit is None else limit["t_up"],
     }
+
+
+def interval_times(run: Run, model: Pendubot, schedule: Schedule) -> dict[str, list[Any]]:
+    """Per interval of ``schedule`` (from the end of its hold to the next reset): the time
+    [s] to the first "up" (``first_up``), the time from which it stays up to the interval's
+    end (``up_from``; ``None`` for either if never), and the number of falls from up
+    (``drops``) -- the measured counterparts of :func:`ustar`'s time-optimal ``t_up``."""
+    up = up_mask(model.params, run.x[:-1])
+    dt = float(run.t[1] - run.t[0])
+    first: list[float | None] = []
+    stay: list[float | None] = []
+    drops: list[int] = []
+    for s, e, _, hold in schedule.intervals():
+        u = up[round((s + hold) / dt) : round(e / dt)]
+        first.append(float(np.argmax(u) * dt) if u.any() else None)
+        down = np.nonzero(~u)[0]
+        stay.append(
+            None if not u.size or not u[-1] else float((down[-1] + 1) * dt if down.size else 0.0)
+        )
+        drops.append(int(np.sum(np.diff(u.astype(int)) == -1)))
+    return {"first_up": first, "up_from": stay, "drops": drops}
+
+
+def checkpoint_policy(zip_path: str | Path, model: Pendubot, codegen: bool = False) -> Any:
+    """A training checkpoint ``RUN/checkpoints/step_*.zip`` as a
+    :class:`~nmpc_gym.policies.ReferencePolicy` on ``model``: torque range and period from
+    the run's env (``run.json``'s ``env_id`` and ``env_kwargs``, built as in training)."""
+    from nmpc_gym.policies import ReferencePolicy, observation_for
+    from nmpc_gym.train.env_util import make_train_env
+
+    zp = Path(zip_path)
+    run = zp.parent.parent
+    src = run / "policy.json" if (run / "policy.json").exists() else run / "run.json"
+    rec = json.loads(src.read_text())
+    hp = rec.get("hyperparameters") or rec.get("config") or {}
+    env = make_train_env(hp["env_id"], hp.get("env_kwargs") or {})
+    try:
+        base = env.unwrapped
+        low, high, dt = base.action_space.low, base.action_space.high, float(base.dt)
+    finally:
+        env.close()
+    return ReferencePolicy.from_zip(
+        str(zp), action_low=low, action_high=high, observe=observation_for(hp["env_id"]),
+        model=model, dt=dt, name=zp.stem, codegen=codegen,
+    )  # fmt: skip
+
+
+def rank_checkpoints(
+    run_dir: str | Path,
+    seeds: Sequence[int],
+    model: Pendubot | None = None,
+    bar: Any = None,
+) -> dict[str, Any]:
+    """Checkpoint selection on the recovery task: the uptime of every
+    ``RUN/checkpoints/step_*.zip`` run as ``ddpg-global`` (with the LQR switch, no filter)
+    over the full seeded schedules ``seeds`` -- use seeds other than the reported ones.
+
+    Returns ``{"seeds", "uptime": {step: [per seed]}, "mean": {step: mean}, "best_step"}``
+    (the largest mean uptime; ties: the later step).
+
+    Raises:
+        FileNotFoundError: if the run has no checkpoints.
+    """
+    model = Pendubot() if model is None else model
+    cks = sorted(
+        Path(run_dir).glob("checkpoints/step_*.zip"), key=lambda q: int(q.stem.split("_")[1])
+    )
+    if not cks:
+        raise FileNotFoundError(f"rank_checkpoints: no checkpoints/step_*.zip in {run_dir}")
+    schedules = {s: make_schedule(s) for s in seeds}
+    ups: dict[int, list[float]] = {}
+    for ck in cks:
+        pol = checkpoint_policy(ck, model)
+        step = int(ck.stem.split("_")[1])
+        ups[step] = []
+        for s in seeds:
+            r = run_controller(
+                "ddpg-global", model, schedules[s], s, filtered=False, libraries={},
+                codegen=False, global_policy=pol,
+            )  # fmt: skip
+            ups[step].append(float(up_mask(model.params, r.x[:-1]).mean()))
+        if bar is not None:
+            bar.update(1)
+    mean = {k: float(np.mean(v)) for k, v in ups.items()}
+    best = max(mean, key=lambda k: (mean[k], k))
+    return {"seeds": list(seeds), "uptime": ups, "mean": mean, "best_step": best}
 
 
 def format_table(rows: Sequence[dict[str, Any]]) -> str:
@@ -664,14 +758,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the learned policy run as `ddpg-global`: a shipped name or a training run "
         "directory (e.g. retrained for --params' robot); default: %(default)s",
     )
+    p.add_argument(
+        "--rank-checkpoints",
+        default=None,
+        metavar="RUN",
+        help="instead of the experiment: rank a training run's checkpoints by their uptime "
+        "as ddpg-global over the schedules of --seed .. --seed + --seeds - 1 (pick seeds "
+        "other than the reported ones), write RUN/recovery_ranking.json and print the best "
+        "step (for nmpc-gym train select RUN --step STEP)",
+    )
     p.add_argument("--quick", action="store_true", help="a 7 s run with 2 resets (tests)")
     p.add_argument("--no-codegen", action="store_true", help="CasADi VM instead of compiled C")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     args = p.parse_args(argv)
 
-    out = output_dir(args.out)
     overrides = parse_params(args.params)
     model = Pendubot(Pendubot.make_params(overrides))
+    if args.rank_checkpoints is not None:
+        seeds = [args.seed + i for i in range(args.seeds)]
+        n_ck = len(list(Path(args.rank_checkpoints).glob("checkpoints/step_*.zip")))
+        with progress(None, "checkpoints", total=n_ck, disable=args.no_progress) as bar:
+            rank = rank_checkpoints(args.rank_checkpoints, seeds, model, bar)
+        for k, v in rank["mean"].items():
+            print(f"step {k:>8}: uptime {v:.3f} " + " ".join(f"{u:.3f}" for u in rank["uptime"][k]))
+        write_json(Path(args.rank_checkpoints) / "recovery_ranking.json", rank)
+        print(f"best step {rank['best_step']} (mean uptime {rank['mean'][rank['best_step']]:.3f})")
+        return 0
+    out = output_dir(args.out)
     duration, resets = args.duration, args.resets
     grid = tuple(args.library_grid)
     if args.quick:

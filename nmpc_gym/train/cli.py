@@ -180,6 +180,16 @@ def build_parser(prog: str = "python -m nmpc_gym.train") -> argparse.ArgumentPar
         "--final-seed", type=int, default=20_000,
         help="first seed of the final re-evaluation (disjoint from the selection seeds)",
     )  # fmt: skip
+    rp.add_argument(
+        "--step", type=int, default=None,
+        help="take this checkpoint instead of the rule's choice (e.g. the best of "
+        "nmpc-gym recovery --rank-checkpoints)",
+    )  # fmt: skip
+    rp.add_argument(
+        "--env-kwargs", type=_json_object, default=None,
+        help="merged over the training's env_kwargs for the re-evaluation and in the card "
+        '(JSON, e.g. {"max_episode_steps": 500} after training on shorter episodes)',
+    )  # fmt: skip
     hp = sub.add_parser(
         "hold",
         help="up-and-held figures of a run or shipped policy from its seeded starts",
@@ -258,6 +268,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "python -m nmpc_gym.trai
             args.final_episodes,
             args.final_seed,
             command,
+            args.step,
+            args.env_kwargs,
         )
         fa, fl = card["final_evaluation"], card["final_evaluation_with_lqr"]
         print(

@@ -313,6 +313,8 @@ def reselect(
     final_episodes: int = 50,
     final_seed: int = 20_000,
     command: str | None = None,
+    step: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Pick a run's checkpoint by ``select_on`` from its curve; re-evaluate; write a run dir.
 
@@ -321,17 +323,31 @@ def reselect(
             ``evaluations.csv`` (and ``policy.json`` or ``run.json``).
         select_on: ``"alone"``, ``"lqr"`` or ``"both"``.
         min_success: success threshold of the selection rule.
-        out: output directory (default ``RUN/selected_<select_on>``).
+        out: output directory (default ``RUN/selected_<select_on>``, or
+            ``RUN/selected_step_<step>``).
         final_episodes, final_seed: fresh-seed re-evaluation of the chosen checkpoint.
         command: the command line, recorded in the card (paths made portable).
+        step: take this checkpoint instead of the rule's choice (one picked by another
+            evaluation, e.g. ``nmpc-gym recovery --rank-checkpoints``); the card records
+            ``reselection.step``.
+        env_kwargs: merged over the training's ``env_kwargs`` for the re-evaluation and in
+            the card's top-level ``env_kwargs`` (what ``load_policy`` and ``train hold``
+            build), e.g. ``{"max_episode_steps": 500}`` after training on shorter episodes;
+            ``hyperparameters.env_kwargs`` keeps the training's.
 
     Returns:
         The new card.
+
+    Raises:
+        ValueError: for an unknown ``select_on``; FileNotFoundError: for a ``step``
+            without a checkpoint in the curve.
     """
     from stable_baselines3 import DDPG
 
     if select_on not in SELECT_ON:
         raise ValueError(f"reselect: select_on must be one of {SELECT_ON}, got {select_on!r}")
+    if env_kwargs is not None and not isinstance(env_kwargs, dict):
+        raise TypeError(f"reselect: env_kwargs must be a dict, got {type(env_kwargs).__name__}")
     run = Path(run_dir)
     rows = read_curve(run)
     if select_on != "alone" and (not rows or "lqr_success_rate" not in rows[0]):
@@ -348,20 +364,29 @@ def reselect(
             combine_evaluations(_row_evaluation(r, ""), lqr, select_on), min_success, prog
         )
 
-    best = max(cands, key=key)
-    step = int(best["step"])
+    explicit = step
+    if step is None:
+        best = max(cands, key=key)
+        step = int(best["step"])
+    else:
+        step = int(step)
+        match = [r for r in cands if int(r["step"]) == step]
+        if not match:
+            raise FileNotFoundError(f"reselect: step {step} has no checkpoint in {run}")
+        best = match[0]
     src = run / "policy.json" if (run / "policy.json").exists() else run / "run.json"
     rec = json.loads(src.read_text())
     card = dict(rec) if src.name == "policy.json" else {"command": rec["command"]}
     hp = dict(card.get("hyperparameters") or rec.get("config") or {})
     t0 = time.perf_counter()
-    dst = Path(out) if out is not None else run / f"selected_{select_on}"
+    chosen = "selected_" + (select_on if explicit is None else f"step_{step}")
+    dst = Path(out) if out is not None else run / chosen
     dst.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(ck[step], dst / "best_model.zip")
     shutil.copyfile(run / "evaluations.csv", dst / "evaluations.csv")
+    eval_kwargs = {**(hp.get("env_kwargs") or {}), **(env_kwargs or {})}
     env = make_train_env(
-        hp["env_id"], hp.get("env_kwargs") or {}, hp.get("upright_bonus", 0.0),
-        hp.get("bonus_width", 0.1),
+        hp["env_id"], eval_kwargs, hp.get("upright_bonus", 0.0), hp.get("bonus_width", 0.1),
     )  # fmt: skip
     fin, fin_lqr = evaluate_checkpoint(
         DDPG.load(dst / "best_model.zip", device="cpu"), env, final_episodes, final_seed,
@@ -374,7 +399,7 @@ def reselect(
     card.update(
         {
             "env_id": hp["env_id"],
-            "env_kwargs": hp.get("env_kwargs") or {},
+            "env_kwargs": eval_kwargs,
             "action_low": base.action_space.low.astype(float).tolist(),
             "action_high": base.action_space.high.astype(float).tolist(),
             "dt": float(base.dt),
@@ -388,6 +413,8 @@ def reselect(
                 "from_run": portable_path(run),
                 "select_on": select_on,
                 "min_success": min_success,
+                "step": explicit,
+                "env_kwargs": env_kwargs,
                 "wall_time_s": time.perf_counter() - t0,
             },
         }
