@@ -24,13 +24,16 @@ __all__ = ["FLIGHT_LIMITS", "MikroKopterPreset"]
 POS_IDX, VEL_IDX, RATE_IDX = (0, 1, 2), (6, 7, 8), (9, 10, 11)
 
 
-#: The MikroKopter's default envelope: comfort limits (rates, speed) a decade below the
-#: crash-class ones (rotor speeds, floor, fence, tilt), and a 0.3 m floor: at full thrust
-#: (``omega_max``: 1.9 x hover thrust, ~0.9 g net) and with its 44 ms rotor lag it needs
-#: ~0.2 m to stop a 1.5 m/s descent. ``nmpc-gym bench filter --episodes 100``: 2/100
-#: random-proposal episodes crash (1 ground, 1 rotor stall; 1/100 with a 0.15 m floor,
-#: 1/100 with the Crazyflie's ``rho = 1e4``: differences within the run-to-run spread).
-FLIGHT_LIMITS = FlightLimits(rho=1e3, floor=0.3)
+#: The MikroKopter's default envelope: the Crazyflie's limits (tilt, rates, speed, the
+#: 0.15 m floor, the arena fence) with comfort penalties a decade below the crash-class
+#: ones (rotor speeds, floor, fence, tilt, stopping point). The stopping point
+#: (:meth:`~nmpc_gym.presets._quadrotor.FlightLimits.stopping`: full thrust 1.9 x the
+#: weight, the 44 ms rotor lag in its reaction time) replaces the 0.3 m floor this
+#: envelope had to keep for braking a 1.5 m/s descent. ``nmpc-gym bench filter
+#: --episodes 100`` (uniformly random torques, 10 s): 0/100 crashes with either floor,
+#: 0 fallbacks; 0.15 m: rotor speeds beyond their bounds by <= 0.9e-3 kHz, body rates by
+#: <= 0.007 rad/s, every other row held; loop 1.39 ms median (0.3 m: 1.57 ms).
+FLIGHT_LIMITS = FlightLimits(rho=1e3)
 
 
 class MikroKopterPreset(QuadrotorPreset):
