@@ -193,6 +193,7 @@ def run_quadrotor(
     crashes: dict[str, int] = {}
     crashed_seeds: list[int] = []
     modified, fallbacks, loops, deviation, drift = [], 0, [], 0.0, 0.0
+    first_modified: list[float] = []  # per episode: time [s] of the first modified step
     paths: dict[str, int] = {}
     excess: dict[str, float] = {}
     steps_done = steps_planned = 0
@@ -209,7 +210,8 @@ def run_quadrotor(
         start = np.asarray(base.start, dtype=float)
         n = round(seconds / base.dt)
         steps_planned += n
-        for _ in range(n):
+        first: float | None = None
+        for k in range(n):
             if proposal == "uniform":
                 a = rng.uniform(lo, hi).astype(np.float32)
             elif policy is not None:
@@ -224,6 +226,8 @@ def run_quadrotor(
             if filtered:
                 sf = info["safety_filter"]
                 modified.append(bool(sf["modified"]))
+                if first is None and sf["modified"]:
+                    first = k * base.dt
                 fallbacks += int(sf["fallback"])
                 loops.append(sf["loop_time_us"])
                 deviation = max(deviation, float(np.max(np.abs(sf["applied"] - a))))
@@ -238,6 +242,7 @@ def run_quadrotor(
                 crashed_seeds.append(ep)
                 break
         if filtered:
+            first_modified.append(np.inf if first is None else first)
             env.core.record_state(base.state)  # the last state counts too
             for key, value in env.episode_report()["max_excess"].items():
                 excess[key] = max(excess.get(key, 0.0), float(value))
@@ -253,6 +258,7 @@ def run_quadrotor(
         "crashed_seeds": crashed_seeds,
         "modified_fraction": float(np.mean(modified)) if modified else None,
         "max_deviation": deviation if filtered else None,
+        "first_modified_s_median": float(np.median(first_modified)) if first_modified else None,
         "max_distance_from_start": drift,
         "fallbacks": fallbacks if filtered else None,
         "qp_paths": paths if filtered else None,
@@ -305,9 +311,11 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             )
         else:
             mod = "" if r["modified_fraction"] is None else f"modified {r['modified_fraction']:.3f}"
+            crashed = r["crashed_seeds"]
+            seeds = f"seeds {crashed}" if len(crashed) <= 10 else f"seeds {crashed[:10]} ..."
             print(
                 f"{tag} {r['scenario']:<34} crashed {r['crashed']:3d}/{r['episodes']} "
-                f"{json.dumps(r['crash_reasons'])} seeds {r['crashed_seeds']}  {mod}  "
+                f"{json.dumps(r['crash_reasons'])} {seeds}  {mod}  "
                 f"fallbacks {r['fallbacks']}  loop {r['loop_median_us']:7.0f} / "
                 f"{r['loop_p99_us']:7.0f} us (step cpu {r['cpu_median_us']:.0f} / "
                 f"{r['cpu_p99_us']:.0f} us)",
@@ -316,7 +324,8 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
             if r["filtered"]:
                 worst = {k: round(v, 4) for k, v in r["max_limit_excess"].items() if v > 0}
                 print(
-                    f"       max |applied - proposed| {r['max_deviation']:.3g}, largest "
+                    f"       max |applied - proposed| {r['max_deviation']:.3g}, first "
+                    f"modified at {r['first_modified_s_median']:.3g} s (median), largest "
                     f"distance from start {r['max_distance_from_start']:.3f} m, max excess "
                     f"{json.dumps(worst)}",
                     flush=True,
