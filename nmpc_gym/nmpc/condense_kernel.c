@@ -885,11 +885,8 @@ typedef struct {
 
 long ipm_work_size(long N, long nsd) {
     const long m = nsd + 2 * N * NU;
-    return 14 * m + (N + 1) * NX + N * NU + N * NG + NGE + 8;
+    return 20 * m + (N + 1) * NX + N * NU + N * NG + NGE + 8;
 }
-
-/* a soft side whose slack has the bound s >= 0 (an L1 part z > 0) */
-#define SBOUND(p, j) ((p)->soft[j] && (p)->z[j] > 0.0)
 
 static void ipm_g(const cond_args *a, const ipm_args *p, const double *du, const double *rows,
                   double *g) {
@@ -903,6 +900,10 @@ static void ipm_g(const cond_args *a, const ipm_args *p, const double *du, const
         g[p->nsd + 2 * i + 1] = p->ubd[i] - du[i];
     }
 }
+
+/* min / max without libm's NaN handling (inlined: fmin/fmax are calls here) */
+static inline double dmin(double x, double y) { return y < x ? y : x; }
+static inline double dmax(double x, double y) { return y > x ? y : x; }
 
 int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, double *rows) {
     const long N = a->N, nU = N * NU, nsd = p->nsd, m = nsd + 2 * nU;
@@ -919,67 +920,101 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
     double *ds = w; w += m;
     double *dn = w; w += m;
     double *ee = w; w += m;
-    double *DD = w; w += m;
+    double *Di = w; w += m;   /* 1 / D (soft sides) */
     double *r1 = w; w += m;
     double *r2 = w; w += m;
+    double *ti = w; w += m;   /* 1 / t */
+    double *si = w; w += m;   /* 1 / s (sides with a slack bound) */
+    double *lt = w; w += m;   /* lam / t */
+    double *rpv = w; w += m;  /* rp = g + s - t */
+    double *rsv = w; w += m;  /* rs = z + Z s - lam - nu (soft sides) */
+    double *Wn = w; w += m;   /* (Z + nu / s) / D (soft sides) */
     double *dx_c = w; w += ndx;
     double *du_c = w; w += nU;
     double *rw_c = w; w += nr;
     double *wr = (double *)a->wr, *qr = (double *)a->qr, *br = (double *)a->br;
     double *wu = p->wu, *qu = p->qu;
+    const double *Zs = p->Z, *zs = p->z;
+    /* the active sides (finite bound) and their kind: 0 hard, 1 soft with the slack bound
+     * s >= 0 (an L1 part), 2 soft with a free slack (pure L2) */
+    long nact = 0;
+    long act_buf[m > 0 ? m : 1];
+    signed char kind[m > 0 ? m : 1];
     double zmax = 1.0; /* the multipliers' scale: the largest L1 penalty */
     for (long j = 0; j < nsd; ++j)
-        if (p->soft[j]) zmax = fmax(zmax, p->z[j]);
+        if (p->soft[j]) zmax = dmax(zmax, zs[j]);
     /* start: the zero step (the shifted previous solution) with the inputs inside their
      * bounds; t, s from g, multipliers 1 (soft: the penalty halves) */
     if (p->start_zero) {
         for (long i = 0; i < nU; ++i) {
             const double lo = p->lbd[i], hi = p->ubd[i];
             double v = 0.0;
-            if (isfinite(lo) && isfinite(hi)) v = fmin(fmax(v, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo));
+            if (isfinite(lo) && isfinite(hi))
+                v = dmin(dmax(v, lo + 0.01 * (hi - lo)), hi - 0.01 * (hi - lo));
             du[i] = v;
         }
         forward(a, dx0, dx, du, rows, 0);
     }
     ipm_g(a, p, du, rows, g);
-    long mact = 0;
     for (long j = 0; j < m; ++j) {
+        t[j] = lam[j] = s[j] = nu[j] = 0.0;
+        if (!isfinite(g[j])) { kind[j] = -1; continue; }
+        act_buf[nact++] = j;
         const int sj = j < nsd && p->soft[j];
-        if (!isfinite(g[j])) { t[j] = lam[j] = s[j] = nu[j] = 0.0; continue; }
-        ++mact;
-        if (sj && p->z[j] == 0.0) { /* pure L2: the slack needs no bound (s < 0 costs more) */
-            s[j] = fmax(-g[j], 0.0) + 1.0;
+        if (sj && zs[j] == 0.0) { /* pure L2: the slack needs no bound (s < 0 costs more) */
+            kind[j] = 2;
+            s[j] = dmax(-g[j], 0.0) + 1.0;
             t[j] = g[j] + s[j];
-            nu[j] = 0.0;
             lam[j] = 1.0;
         } else if (sj) {
-            s[j] = fmax(-g[j], 0.0) + 1.0;
+            kind[j] = 1;
+            s[j] = dmax(-g[j], 0.0) + 1.0;
             t[j] = g[j] + s[j];
             if (t[j] < 1.0) { s[j] += 1.0 - t[j]; t[j] = 1.0; }
-            lam[j] = nu[j] = 0.5 * p->z[j] + 1.0;
+            lam[j] = nu[j] = 0.5 * zs[j] + 1.0;
         } else {
-            t[j] = fmax(g[j], 1.0);
-            s[j] = nu[j] = 0.0;
+            kind[j] = 0;
+            t[j] = dmax(g[j], 1.0);
             lam[j] = 1.0;
         }
     }
-    if (mact == 0) return 0;
+    if (nact == 0) return 0;
+    const long *act = act_buf;
     for (long r = 0; r < nr; ++r) br[r] = 0.0;
     double rho_d = 1.0, mu = 0.0;
     long it;
     for (it = 0; it < p->max_iter; ++it) {
-        /* residuals and convergence */
+        /* residuals, convergence, and the per-iteration side quantities (the same for the
+         * predictor and the corrector) */
         mu = 0.0;
         double rpmax = 0.0, rsmax = 0.0;
-        for (long j = 0; j < m; ++j) {
-            if (!isfinite(g[j])) continue;
-            const int sj = j < nsd && p->soft[j];
-            const int sb = j < nsd && SBOUND(p, j);
-            mu += t[j] * lam[j] + (sb ? s[j] * nu[j] : 0.0);
-            rpmax = fmax(rpmax, fabs(g[j] + s[j] - t[j]));
-            if (sj) rsmax = fmax(rsmax, fabs(p->z[j] + p->Z[j] * s[j] - lam[j] - nu[j]));
+        for (long q = 0; q < nact; ++q) {
+            const long j = act[q];
+            const double tinv = 1.0 / t[j];
+            ti[j] = tinv;
+            lt[j] = lam[j] * tinv;
+            const double rp = g[j] + s[j] - t[j];
+            rpv[j] = rp;
+            rpmax = dmax(rpmax, fabs(rp));
+            mu += t[j] * lam[j];
+            if (kind[j] > 0) {
+                const double rs = zs[j] + Zs[j] * s[j] - lam[j] - nu[j];
+                rsv[j] = rs;
+                rsmax = dmax(rsmax, fabs(rs));
+                double ns = 0.0;
+                if (kind[j] == 1) {
+                    si[j] = 1.0 / s[j];
+                    ns = nu[j] * si[j];
+                    mu += s[j] * nu[j];
+                } else {
+                    si[j] = 0.0;
+                }
+                const double dinv = 1.0 / (Zs[j] + lt[j] + ns);
+                Di[j] = dinv;
+                Wn[j] = (Zs[j] + ns) * dinv;
+            }
         }
-        mu /= (double)mact;
+        mu /= (double)nact;
         /* complementarity to tol (relative to the multipliers' scale: it bounds how far a
          * weakly active side stays from its bound, mu / lambda), the linear residuals
          * (which the full steps near the end zero) to IPM_RES */
@@ -994,31 +1029,25 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
             /* assemble the sides' quadratic models */
             for (long r = 0; r < nr; ++r) wr[r] = qr[r] = 0.0;
             for (long i = 0; i < nU; ++i) wu[i] = qu[i] = 0.0;
-            for (long j = 0; j < m; ++j) {
-                if (!isfinite(g[j])) continue;
-                const int sj = j < nsd && p->soft[j];
+            for (long q = 0; q < nact; ++q) {
+                const long j = act[q];
                 double rc1 = sigma_mu - t[j] * lam[j], rc2 = 0.0;
                 if (pass == 1) rc1 -= dt[j] * dl[j];
-                const double rp = g[j] + s[j] - t[j];
-                const double lt = lam[j] / t[j];
+                const double rp = rpv[j];
                 double W, dl0;
-                if (sj) {
-                    const int sb = SBOUND(p, j);
-                    if (sb) {
+                if (kind[j] > 0) {
+                    if (kind[j] == 1) {
                         rc2 = sigma_mu - s[j] * nu[j];
                         if (pass == 1) rc2 -= ds[j] * dn[j];
                     }
-                    const double rs = p->z[j] + p->Z[j] * s[j] - lam[j] - nu[j];
-                    const double ns = sb ? nu[j] / s[j] : 0.0;
-                    const double D = p->Z[j] + lt + ns;
-                    const double e = (-rs + rc1 / t[j] - lt * rp + (sb ? rc2 / s[j] : 0.0)) / D;
-                    W = lt * (p->Z[j] + ns) / D;
-                    dl0 = (rc1 - lam[j] * rp) / t[j] - lt * e;
+                    const double e =
+                        (-rsv[j] + rc1 * ti[j] - lt[j] * rp + rc2 * si[j]) * Di[j];
+                    W = lt[j] * Wn[j];
+                    dl0 = (rc1 - lam[j] * rp) * ti[j] - lt[j] * e;
                     ee[j] = e;
-                    DD[j] = D;
                 } else {
-                    W = lt;
-                    dl0 = (rc1 - lam[j] * rp) / t[j];
+                    W = lt[j];
+                    dl0 = (rc1 - lam[j] * rp) * ti[j];
                 }
                 const double qh = -W * g[j] - lam[j] - dl0;
                 if (j < nsd) {
@@ -1026,7 +1055,7 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
                     wr[r] += W;
                     qr[r] += p->up[j] ? -W * p->ug[r] - qh : -W * p->lg[r] + qh;
                 } else {
-                    const long i = (j - nsd) / 2;
+                    const long i = (j - nsd) >> 1;
                     wu[i] += W;
                     qu[i] += ((j - nsd) & 1) ? -W * p->ubd[i] - qh : -W * p->lbd[i] + qh;
                 }
@@ -1034,68 +1063,58 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
                 r2[j] = rc2;
             }
             a->wu = wu; a->qu = qu;
-            int rc;
-            if (pass == 0) { /* factorise (and keep the factors for the corrector) */
-                a->Ps = p->Ps; a->Ls = p->Ls;
-                rc = riccati(a);
-                a->Ps = a->Ls = 0;
-            } else {
-                a->Ps = p->Ps; a->Ls = p->Ls;
-                rc = riccati_vec(a);
-                a->Ps = a->Ls = 0;
-            }
+            a->Ps = p->Ps; a->Ls = p->Ls;
+            /* predictor: factorise (the factors kept); corrector: the gradient sweep */
+            const int rc = pass == 0 ? riccati(a) : riccati_vec(a);
+            a->Ps = a->Ls = 0;
             a->wu = a->qu = 0;
             if (rc != 0) return 0;
             forward(a, dx0, dx, du, rows, 1);
             ipm_g(a, p, du, rows, gn);
             /* recover the side steps */
             double amax = 1.0;
-            for (long j = 0; j < m; ++j) {
-                if (!isfinite(g[j])) continue;
-                const int sj = j < nsd && p->soft[j];
-                const double rc1 = r1[j], rc2 = r2[j];
+            for (long q = 0; q < nact; ++q) {
+                const long j = act[q];
+                const double rc1 = r1[j];
                 const double dg = gn[j] - g[j];
-                const double rp = g[j] + s[j] - t[j];
-                const double lt = lam[j] / t[j];
                 double dsj = 0.0, dnj = 0.0;
-                if (sj) {
-                    dsj = ee[j] - lt * dg / DD[j];
-                    dnj = SBOUND(p, j) ? (rc2 - nu[j] * dsj) / s[j] : 0.0;
+                if (kind[j] > 0) {
+                    dsj = ee[j] - lt[j] * dg * Di[j];
+                    if (kind[j] == 1) {
+                        dnj = (r2[j] - nu[j] * dsj) * si[j];
+                        if (dsj < 0.0) amax = dmin(amax, -s[j] / dsj);
+                        if (dnj < 0.0) amax = dmin(amax, -nu[j] / dnj);
+                    }
                 }
-                const double dtj = dg + dsj + rp;
-                const double dlj = (rc1 - lam[j] * dtj) / t[j];
+                const double dtj = dg + dsj + rpv[j];
+                const double dlj = (rc1 - lam[j] * dtj) * ti[j];
                 dt[j] = dtj; dl[j] = dlj; ds[j] = dsj; dn[j] = dnj;
-                if (dtj < 0.0) amax = fmin(amax, -t[j] / dtj);
-                if (dlj < 0.0) amax = fmin(amax, -lam[j] / dlj);
-                if (sj && SBOUND(p, j)) {
-                    if (dsj < 0.0) amax = fmin(amax, -s[j] / dsj);
-                    if (dnj < 0.0) amax = fmin(amax, -nu[j] / dnj);
-                }
+                if (dtj < 0.0) amax = dmin(amax, -t[j] / dtj);
+                if (dlj < 0.0) amax = dmin(amax, -lam[j] / dlj);
             }
             if (pass == 0) { /* Mehrotra's centring from the affine step */
                 double mua = 0.0;
-                for (long j = 0; j < m; ++j) {
-                    if (!isfinite(g[j])) continue;
+                for (long q = 0; q < nact; ++q) {
+                    const long j = act[q];
                     mua += (t[j] + amax * dt[j]) * (lam[j] + amax * dl[j]);
-                    if (j < nsd && SBOUND(p, j))
-                        mua += (s[j] + amax * ds[j]) * (nu[j] + amax * dn[j]);
+                    if (kind[j] == 1) mua += (s[j] + amax * ds[j]) * (nu[j] + amax * dn[j]);
                 }
-                mua /= (double)mact;
+                mua /= (double)nact;
                 const double sg = mua / mu;
                 sigma_mu = sg * sg * sg * mu;
                 continue;
             }
             /* the step */
-            const double alpha = fmin(1.0, 0.995 * amax);
+            const double alpha = dmin(1.0, 0.995 * amax);
             for (long i = 0; i < ndx; ++i) dx[i] = dx_c[i] + alpha * (dx[i] - dx_c[i]);
             for (long i = 0; i < nU; ++i) du[i] = du_c[i] + alpha * (du[i] - du_c[i]);
             for (long r = 0; r < nr; ++r) rows[r] = rw_c[r] + alpha * (rows[r] - rw_c[r]);
-            for (long j = 0; j < m; ++j) {
-                if (!isfinite(g[j])) continue;
+            for (long q = 0; q < nact; ++q) {
+                const long j = act[q];
                 g[j] += alpha * (gn[j] - g[j]);
                 t[j] += alpha * dt[j];
                 lam[j] += alpha * dl[j];
-                if (j < nsd && p->soft[j]) {
+                if (kind[j] > 0) {
                     s[j] += alpha * ds[j];
                     nu[j] += alpha * dn[j];
                 }
@@ -1106,20 +1125,20 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
     p->mu_out = mu;
     if (it >= p->max_iter) return 0;
     if (!all_finite(dx, ndx) || !all_finite(du, nU)) return 0;
-    for (long j = 0; j < nsd; ++j) p->slack[j] = p->soft[j] ? fmax(s[j], 0.0) : 0.0;
+    for (long j = 0; j < nsd; ++j) p->slack[j] = p->soft[j] ? dmax(s[j], 0.0) : 0.0;
     /* (a pure-L2 side's free slack is negative where the row holds: its slack is 0) */
     if (p->fix)
         for (long i = 0; i < nU; ++i) {
             const long jl = nsd + 2 * i, ju = jl + 1;
-            p->fix[i] = isfinite(g[jl]) && t[jl] < lam[jl] ? -1
-                      : (isfinite(g[ju]) && t[ju] < lam[ju] ? 1 : 0);
+            p->fix[i] = kind[jl] >= 0 && t[jl] < lam[jl] ? -1
+                      : (kind[ju] >= 0 && t[ju] < lam[ju] ? 1 : 0);
         }
     if (p->act)
         for (long j = 0; j < p->nact && j < nsd; ++j) {
-            if (!isfinite(g[j])) { p->act[j] = 0; continue; }
-            if (p->soft[j] && (SBOUND(p, j) ? s[j] > nu[j] : t[j] < lam[j] && s[j] > 0.0))
+            if (kind[j] < 0) { p->act[j] = 0; continue; }
+            if (kind[j] > 0 && (kind[j] == 1 ? s[j] > nu[j] : t[j] < lam[j] && s[j] > 0.0))
                 p->act[j] = 1;
-            else if (t[j] < lam[j] && p->z[j] > 0.0) p->act[j] = 2;
+            else if (t[j] < lam[j] && zs[j] > 0.0) p->act[j] = 2;
             else p->act[j] = t[j] < lam[j] ? 1 : 0;
         }
     return (int)it + 1;
