@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -212,7 +212,10 @@ def flight_limit_options(
     pos = [int(i) for i in pos_idx]
     up_z, rot = model.up_z, model.body_to_inertial
     lh = [float(np.cos(limits.tilt_max)), 0.0]
-    uh = [1.0 + 1e-9, float(limits.speed_max) ** 2]
+    # the tilt row has no upper side (up_z <= 1 by construction; a finite 1 + 1e-9 is a
+    # soft side at the row's maximum, where the Riccati IPM broke down, found by the
+    # obstacles helper)
+    uh = [np.inf, float(limits.speed_max) ** 2]
     w_h = [
         limits.rho_crash / (1.0 - np.cos(limits.tilt_max)),
         limits.rho / float(limits.speed_max) ** 2,
@@ -295,9 +298,26 @@ class QuadrotorPreset(Preset):
     POS_IDX: tuple[int, int, int] = (0, 1, 2)
     VEL_IDX: tuple[int, int, int]
     RATE_IDX: tuple[int, int, int]
+    #: Gauss-Newton iterations per sample of the action filter (1: the thesis' RTI).
+    #: Two by default: with rotor speeds as inputs (Crazyflie) a random proposal lies
+    #: 10+ krpm from the linearisation point and the moments go with ``Omega^2``, so one
+    #: RTI iteration mispredicts the next body rate by up to ~3 rad/s. ``nmpc-gym bench
+    #: filter --episodes 100``, Crazyflie, uniformly random proposals: largest body-rate
+    #: excess per episode 0.48 -> 0.09 rad/s median, 2.15 -> 0.86 rad/s worst; loop
+    #: 1.0 -> 1.2 ms median; 0 crashes, 0 fallbacks with either. The MikroKopter, whose
+    #: torques act through its rotor lag, keeps one (0.007 rad/s).
+    ACTION_SQP_ITERS: ClassVar[int] = 2
 
     def __init__(self, limits: FlightLimits | None = None) -> None:
         self.limits = FlightLimits() if limits is None else limits
+
+    def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
+        """The generic settings (``"auto"`` warm start in action mode) with
+        :attr:`ACTION_SQP_ITERS` Gauss-Newton iterations per action-filter sample."""
+        settings = super().filter_settings(mode, period)
+        if mode == "action" and self.ACTION_SQP_ITERS > 1:
+            settings["solver_options"] = {"sqp_iters": int(self.ACTION_SQP_ITERS)}
+        return settings
 
     def env_options(self, env: Any) -> dict[str, Any]:
         arena = getattr(env, "arena", None)
