@@ -167,3 +167,111 @@ def test_ddpg_global_runs_the_policy_it_is_given():
             "ddpg-global", m, 0.002, filtered=False, libraries={}, codegen=False,
             global_policy="no-such-policy",
         )  # fmt: skip
+
+
+def test_interval_times_of_a_synthetic_run():
+    """Per interval after its hold: first "up", up from (to the interval's end), falls."""
+    from nmpc_gym.experiments.recovery import Schedule, interval_times
+
+    m = Pendubot()
+    n = 2000  # 4 s; one reset at 2 s held 0.2 s
+    sch = Schedule(np.array([2.0]), np.array([[np.pi, 0.0, 0.0, 0.0]]), 0.2, 4.0,
+                   np.array([-np.pi, 0.0, 0.0, 0.0]))  # fmt: skip
+    X = np.zeros((n + 1, 4))
+    X[:250, 0] = np.pi  # down 0.5 s, up, down again 0.8-1.0 s, up to the reset
+    X[400:500, 0] = np.pi
+    X[1000:1350, 0] = np.pi  # the reset (held 2.0-2.2 s) and down until 2.7 s
+    r = Run("x", False, 0, 0.002 * np.arange(n + 1), X, np.zeros(n), np.ones(n), np.ones(n))
+    t = interval_times(r, m, sch)
+    assert t["first_up"] == pytest.approx([0.5, 0.5]) and t["drops"] == [1, 0]
+    assert t["up_from"] == pytest.approx([1.0, 0.5])
+    mt = run_metrics(r, m, 0.8, sch, {"t_up": [0.4, 0.3], "ideal": [1.6, 1.5]})
+    assert mt["up_from"] == t["up_from"] and mt["t_up_star"] == [0.4, 0.3]
+
+
+#: Rest states of the seed-0 schedule (resets 1, 3, 5 and 9) from which the first shipped
+#: global policy (v1, uptime 0.76 U*) was slowest: up to stay 0.97-1.45 s after the
+#: time-optimal swing-up (1.36-1.91 s against U*'s 0.40-0.56 s); v2: 0.16-0.49 s after.
+SLOW_STARTS = ((-2.04, 2.28), (-0.49, -2.96), (0.92, 0.72), (-0.70, -2.29))
+
+
+def test_shipped_global_policy_swings_up_near_the_time_optimum():
+    """The recovery row ``ddpg-global`` (the shipped policy + LQR switch) from rest: up to
+    stay within ``U*``'s time-optimal swing-up time + 0.75 s from each of
+    :data:`SLOW_STARTS` (v1 of the policy was 0.97-1.45 s over and fails this; v2 at most
+    0.49 s)."""
+    from nmpc_gym.experiments.recovery import Schedule, interval_times
+    from nmpc_gym.presets.pendubot_swingup import fastest_swingup
+
+    m = Pendubot()
+    extra = []
+    for q in SLOW_STARTS:
+        x0 = np.array([*q, 0.0, 0.0])
+        star = fastest_swingup(m, x0, velocity_limits=False, N=40, steps=3, max_iter=300,
+                               tol=1e-6, T_guesses=(1.5,))  # fmt: skip
+        assert star.success
+        sch = Schedule(np.zeros(0), np.zeros((0, 4)), 0.2, 2.5, x0)
+        r = run_controller("ddpg-global", m, sch, 0, filtered=False, libraries={},
+                           codegen=False)  # fmt: skip
+        up_from = interval_times(r, m, sch)["up_from"][0]
+        assert up_from is not None, q
+        extra.append(up_from - star.t_up)
+    assert max(extra) <= 0.75, extra
+
+
+def _fake_run(tmp_path, steps_and_policies):
+    """A run directory whose checkpoints are shipped policies (same robot and period)."""
+    import shutil
+
+    from nmpc_gym.policies import policy_card
+    from nmpc_gym.policies.registry import policy_path
+
+    run = tmp_path / "run"
+    (run / "checkpoints").mkdir(parents=True)
+    card = policy_card(steps_and_policies[0][1])
+    (run / "run.json").write_text(json.dumps({"config": card["hyperparameters"]}))
+    for step, name in steps_and_policies:
+        shutil.copyfile(policy_path(name), run / "checkpoints" / f"step_{step}.zip")
+    return run
+
+
+def test_rank_checkpoints_picks_the_one_up_longest(tmp_path, capsys):
+    """``--rank-checkpoints``: every checkpoint runs as ``ddpg-global`` over the seeded
+    schedules; the thesis' down-down swing-up (``pendubot-ddpg``) is up far less of a
+    recovery run than the global policy."""
+    from nmpc_gym.experiments.recovery import main, rank_checkpoints
+
+    run = _fake_run(tmp_path, [(100, "pendubot-ddpg-global"), (200, "pendubot-ddpg")])
+    r = rank_checkpoints(run, [7])
+    assert r["best_step"] == 100 and r["mean"][100] > r["mean"][200] + 0.2
+    assert r["uptime"][100] == [r["mean"][100]] and r["seeds"] == [7]
+    assert main(["--rank-checkpoints", str(run), "--seed", "7", "--no-progress"]) == 0
+    assert "best step 100" in capsys.readouterr().out
+    saved = json.loads((run / "recovery_ranking.json").read_text())
+    assert saved["best_step"] == 100
+    with pytest.raises(FileNotFoundError, match="no checkpoints"):
+        rank_checkpoints(tmp_path, [7])
+
+
+@pytest.mark.slow
+def test_train_select_takes_the_given_step_and_env_overrides(tmp_path, monkeypatch):
+    """``train select RUN --step N --env-kwargs JSON``: the checkpoint chosen elsewhere, re-
+    evaluated (and carded) with the overrides; the training's env_kwargs stay in the
+    hyperparameters (the card's command still reparses to them)."""
+    from nmpc_gym.train.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    env = {"reward": "normalized", "reset_distribution": "uniform", "max_episode_steps": 60}
+    assert main(["ddpg", "--steps", "200", "--buffer-size", "250", "--learning-starts", "50",
+                 "--batch-size", "32", "--eval-every", "100", "--eval-episodes", "1",
+                 "--final-episodes", "1", "--out", "run", "--no-progress",
+                 "--env-kwargs", json.dumps(env)]) == 0  # fmt: skip
+    assert main(["select", "run", "--step", "100", "--env-kwargs", '{"max_episode_steps": 500}',
+                 "--final-episodes", "1"]) == 0  # fmt: skip
+    card = json.loads((tmp_path / "run" / "selected_step_100" / "policy.json").read_text())
+    assert card["best_step"] == 100 and card["reselection"]["step"] == 100
+    assert card["env_kwargs"]["max_episode_steps"] == 500
+    assert card["hyperparameters"]["env_kwargs"]["max_episode_steps"] == 60
+    assert card["final_evaluation"]["n_episodes"] == 1
+    with pytest.raises(FileNotFoundError, match="step 150"):
+        main(["select", "run", "--step", "150"])

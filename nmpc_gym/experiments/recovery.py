@@ -15,7 +15,13 @@ then the fastest swing-up to up-up at rest from the reset state
 (:func:`~nmpc_gym.presets.pendubot_swingup.fastest_swingup`, IPOPT, offline; under the
 velocity limits too for the filtered variants), up from the time it stays up. The
 table reports the uptime, ``uptime / U*``, swing-ups, velocities, costs and the
-per-step compute time (median / p99).
+per-step compute time (median / p99); ``metrics.json`` / ``runs.csv`` also hold, per
+interval, the measured time to up (``first_up``, ``up_from``: from when it stays up) and
+the falls (``drops``) next to ``U*``'s ``t_up_star`` (:func:`interval_times`).
+
+``--rank-checkpoints RUN`` ranks a training run's checkpoints by their uptime as
+``ddpg-global`` on other seeds' schedules (:func:`rank_checkpoints`): the checkpoint
+selection of the shipped ``pendubot-ddpg-global`` (its card's ``recovery_ranking``).
 
 Controllers (all built from the robot's parameters, ``--params``):
 
@@ -23,8 +29,13 @@ Controllers (all built from the robot's parameters, ``--params``):
 * ``ddpg`` -- the shipped ``pendubot-ddpg`` policy with the LQR switch (ch. 4);
 * ``library`` -- the swing-up library tracker
   (:func:`~nmpc_gym.presets.pendubot_swingup.library_tracker`) with the LQR switch;
-* ``ddpg-global`` -- the shipped ``pendubot-ddpg-global`` with the LQR switch, when
-  ``load_policy("pendubot-ddpg-global")`` works (skipped with a note otherwise).
+* ``ddpg-global`` -- the shipped ``pendubot-ddpg-global`` (or ``--policy``) with the LQR
+  switch, when it loads (skipped with a note otherwise). The policy acts every 20 ms
+  (its training period, held over 10 plant steps); the LQR takes over inside the
+  preset's switch box. Its v2 (fine-tuned on the recovery's rest starts, chosen by
+  recovery uptime) gets up within 0.75 s of the time optimum and no longer swings
+  through the top: the v1 lost its uptime to both (seed 0: up to stay 0.96-1.40 s later
+  than ``U*`` from 4 of the 16 starts, 12 falls after reaching up in 6).
 """
 
 from __future__ import annotations
