@@ -494,6 +494,12 @@ OBSTACLE_PENALTY = "l2"
 #: Riccati active-set sweeps of the obstacle planner (the engine's default 10 left some
 #: clutter steps with 3-4 active spheres to the dense QP).
 OBSTACLE_RICCATI_ITERS = 30
+#: Horizon of the obstacle safety filter (:func:`obstacle_filter`): the 50 intervals of
+#: OCP (6.3), 0.75 s at 15 ms. The look-ahead must hold an obstacle from the moment it
+#: appears: the balls of ``CrazyflieBalls-v0`` fly 0.4-0.8 s at 6-7 m/s, i.e. 2 m in
+#: the filter preset's 20 intervals (0.3 s), where they came into view too late to dodge
+#: (hover policy: 4/4 episodes collided with 20 intervals, 0/10 with 50).
+OBSTACLE_FILTER_N = 50
 
 
 def obstacle_weights() -> tuple[np.ndarray, np.ndarray]:
@@ -720,9 +726,10 @@ def obstacle_filter(
     ``NMPCSafetyFilter(env, ocp=ocp, stage_params=stage_params)`` then keeps the
     Crazyflie ``clearance`` (``d_C``, 0.2 m) away from every obstacle centre, whatever
     the policy proposes, within the flight envelope of the filter preset. The OCP is
-    the preset's filter OCP (:class:`CrazyfliePreset`: ``N = 20`` intervals of the env's
-    period with its ERK4 sub-steps, ``mode``, the envelope ``limits`` with the env's
-    arena as geofence) with the soft obstacle rows (6.3e-f) of ``formulation``
+    the preset's filter OCP (:class:`CrazyfliePreset`: the env's period with its ERK4
+    sub-steps, ``mode``, the envelope ``limits`` with the env's arena as geofence) over
+    :data:`OBSTACLE_FILTER_N` intervals (0.75 s: a thrown ball is in view from its
+    throw on) with the soft obstacle rows (6.3e-f) of ``formulation``
     stacked under the envelope's rows (L1 penalties (6.5), on every stage incl. the
     terminal one). In ``"reference"`` mode the rollout is tracked with the weights
     (6.6) of ch. 6: those of 5.4.3 leave rotations almost free (attitude 1e-3, rates
@@ -769,6 +776,14 @@ def obstacle_filter(
             model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
         )
         env_h = opts.pop("con_h_expr")
+        # the tilt row ``up_z >= cos(tilt_max)`` has no upper side (``up_z <= 1`` by
+        # construction): its finite upper bound ``1 + 1e-9`` is a soft side at the
+        # linearised row's maximum, on which the engine's Riccati IPM breaks down and
+        # the RTI falls to the dense QP (seconds at N = 50: every ~10th filter step
+        # among the balls)
+        lh_env, uh_env = np.asarray(opts["lh"], float), np.asarray(opts["uh"], float)
+        tilt = np.isclose(lh_env, np.cos(env_limits.tilt_max)) & np.isclose(uh_env, 1.0)
+        opts["uh"] = np.where(tilt, np.inf, uh_env)
         if not bounds:  # the envelope's nonlinear rows (tilt, speed) only
             nb_all = len(opts["idxsbx"])
             for key in ("idxbx", "lbx", "ubx", "idxsbx", "Zl_e", "Zu_e", "zl_e", "zu_e"):
@@ -800,7 +815,7 @@ def obstacle_filter(
     if mode == "reference":  # track with the weights of ch. 6 (6.6), not of 5.4.3
         merged["W"], merged["W_e"] = obstacle_weights()
     merged.update(options)
-    N = int(merged.pop("N", preset.N))
+    N = int(merged.pop("N", OBSTACLE_FILTER_N))
     merged.setdefault("p", cons.stage_params(np.zeros((0, 3)), N + 1))
     ocp = preset.ocp(model, dt=dt, steps=substeps, N=N, mode=mode, limits=False, **merged)
     return ocp, obstacle_stage_params(cons, predictor, overflow)
