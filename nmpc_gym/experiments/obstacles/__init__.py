@@ -84,6 +84,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="seeded scenes per scenario (default: 50, --quick: 3)",
     )
+    p.add_argument(
+        "--filters",
+        nargs="+",
+        choices=("lcl", "squared"),
+        default=None,
+        help="formulations of the filter experiment (default: lcl squared)",
+    )
 
 
 def run_experiment(
@@ -93,11 +100,13 @@ def run_experiment(
     codegen: bool = True,
     show_progress: bool = True,
     scenes: int | None = None,
+    filters: Any = None,
 ) -> dict[str, Any]:
     """Run one experiment (or ``"all"``) and return its numbers (also written to ``out``).
 
     Raises:
-        ValueError: for an unknown experiment or a number of scenes < 1.
+        ValueError: for an unknown experiment, a number of scenes < 1 or an unknown
+            filter formulation.
     """
     from nmpc_gym.experiments.common import output_dir, selected_experiments
 
@@ -106,7 +115,10 @@ def run_experiment(
         raise ValueError(f"obstacles: scenes must be >= 1, got {scenes}")
     from nmpc_gym.experiments.obstacles.harness import Options
 
-    opts = Options(output_dir(out), quick, codegen, show_progress, scenes)
+    forms = ("lcl", "squared") if filters is None else tuple(filters)
+    if not forms or any(f not in ("lcl", "squared") for f in forms):
+        raise ValueError(f"obstacles: filters must be among ('lcl', 'squared'), got {filters!r}")
+    opts = Options(output_dir(out), quick, codegen, show_progress, scenes, forms)
     data = {}
     for n in names:
         module = importlib.import_module(f"{__name__}.{EXPERIMENTS[n].module}")
@@ -126,5 +138,6 @@ def run(args: argparse.Namespace) -> int:
         codegen=not args.no_codegen,
         show_progress=not args.no_progress,
         scenes=args.scenes,
+        filters=args.filters,
     )
     return 0

@@ -18,9 +18,17 @@ policy draws its noise in the rollout as well). The action-filter mode (the prop
 held over the horizon) is not used: a held input makes the quadrotor's prediction
 diverge within the horizon, and the filter then reacts to a flipped prediction.
 
-The filter OCP is the preset's (N = 20 intervals of 15 ms, 0.3 s ahead: tilt <= 45 deg,
-speed, body rates, floor and the arena as soft L1 limits) with the obstacle rows, tracking
-with the weights (6.6). For each seeded episode the raw policy and the filtered one (LCL
+The filter OCP is :func:`~nmpc_gym.presets.crazyflie.obstacle_filter`'s: the preset's
+envelope (tilt <= 45 deg, speed, body rates, floor and the arena as soft L1 limits)
+with the obstacle rows, tracking with the weights (6.6), over
+:data:`~nmpc_gym.presets.crazyflie.OBSTACLE_FILTER_N` = 50 intervals of 15 ms (0.75 s:
+a ball is in view from its throw). The RTI is warm-started from its own shifted plan
+(:data:`WARM_START`), the policy's rollout being the tracked reference: restarted at the
+rollout every sample (``"reference"``), one Gauss-Newton step from a plan through the
+ball never converges to the dodge (measured, hover policy, 8 episodes at N = 50: 1
+collision with ``"reference"``, 0 with ``"shift"``); ``"auto"`` tests the rollout's
+feasibility with the *first* stage's obstacle positions only, i.e. not against a ball
+still in flight. For each seeded episode the raw policy and the filtered one (LCL
 and squared) fly the same scene; writes ``filter.json``, ``filter.csv`` (one row per
 episode: collisions, closest approach, the fraction of steps the filter modified the
 proposal, the filter's loop time per step) and ``filter.png`` (closest approach per
@@ -55,8 +63,9 @@ __all__ = ["RandomPolicy", "StraightLinePolicy", "run"]
 PURSUIT = 0.06
 #: Half-width [krpm] of the random policy's perturbation.
 RANDOM_SPREAD = 4.0
-#: Warm start of the filter's RTI: the policy's rollout (the filter's default).
-WARM_START = "reference"
+#: Warm start of the filter's RTI: its shifted plan (the policy's rollout is the
+#: reference it tracks; see the module docstring).
+WARM_START = "shift"
 #: Episode length [s].
 EPISODE = 6.0
 
@@ -145,7 +154,7 @@ class _Case:
         self.env = gym.make(env_id, reference=target, start=START)
         self.steps = round(EPISODE / self.env.unwrapped.dt)
         self.name = env_id.split("/")[1]
-        self.filters = {form: obstacle_filter(self.env, form, N=20) for form in ("lcl", "squared")}
+        self.filters = {form: obstacle_filter(self.env, form) for form in opts.filters}
 
     def make_policy(self, seed: int) -> Any:
         if self.policy == "straight":

@@ -42,6 +42,8 @@ class Options:
     codegen: bool = True
     show_progress: bool = True
     scenes: int | None = None
+    #: formulations of the filter experiment (``--filters``; default both)
+    filters: tuple[str, ...] = ("lcl", "squared")
 
 
 class Planner:
