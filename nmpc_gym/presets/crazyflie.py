@@ -495,10 +495,10 @@ OBSTACLE_PENALTY = "l2"
 #: clutter steps with 3-4 active spheres to the dense QP).
 OBSTACLE_RICCATI_ITERS = 30
 #: Horizon of the obstacle safety filter (:func:`obstacle_filter`): the 50 intervals of
-#: OCP (6.3), 0.75 s at 15 ms. The look-ahead must hold an obstacle from the moment it
-#: appears: the balls of ``CrazyflieBalls-v0`` fly 0.4-0.8 s at 6-7 m/s, i.e. 2 m in
-#: the filter preset's 20 intervals (0.3 s), where they came into view too late to dodge
-#: (hover policy: 4/4 episodes collided with 20 intervals, 0/10 with 50).
+#: OCP (6.3), 0.75 s at 15 ms. The look-ahead must hold an obstacle (nearly) from the
+#: moment it appears: the balls of ``CrazyflieBalls-v0`` fly 0.4-0.8 s at 6-7 m/s, i.e.
+#: 2 m in the filter preset's 20 intervals (0.3 s), where they came into view too late
+#: to dodge (hover policy: 4/4 episodes collided with 20 intervals, 0/10 with 50).
 OBSTACLE_FILTER_N = 50
 
 
@@ -728,8 +728,8 @@ def obstacle_filter(
     the policy proposes, within the flight envelope of the filter preset. The OCP is
     the preset's filter OCP (:class:`CrazyfliePreset`: the env's period with its ERK4
     sub-steps, ``mode``, the envelope ``limits`` with the env's arena as geofence) over
-    :data:`OBSTACLE_FILTER_N` intervals (0.75 s: a thrown ball is in view from its
-    throw on) with the soft obstacle rows (6.3e-f) of ``formulation``
+    :data:`OBSTACLE_FILTER_N` intervals (0.75 s: a thrown ball is in view over nearly
+    all of its flight) with the soft obstacle rows (6.3e-f) of ``formulation``
     stacked under the envelope's rows (L1 penalties (6.5), on every stage incl. the
     terminal one). In ``"reference"`` mode the rollout is tracked with the weights
     (6.6) of ch. 6: those of 5.4.3 leave rotations almost free (attitude 1e-3, rates
@@ -776,14 +776,6 @@ def obstacle_filter(
             model, env_limits, vel_idx=VEL_IDX, rate_idx=RATE_IDX, pos_idx=POS_IDX
         )
         env_h = opts.pop("con_h_expr")
-        # the tilt row ``up_z >= cos(tilt_max)`` has no upper side (``up_z <= 1`` by
-        # construction): its finite upper bound ``1 + 1e-9`` is a soft side at the
-        # linearised row's maximum, on which the engine's Riccati IPM breaks down and
-        # the RTI falls to the dense QP (seconds at N = 50: every ~10th filter step
-        # among the balls)
-        lh_env, uh_env = np.asarray(opts["lh"], float), np.asarray(opts["uh"], float)
-        tilt = np.isclose(lh_env, np.cos(env_limits.tilt_max)) & np.isclose(uh_env, 1.0)
-        opts["uh"] = np.where(tilt, np.inf, uh_env)
         if not bounds:  # the envelope's nonlinear rows (tilt, speed) only
             nb_all = len(opts["idxsbx"])
             for key in ("idxbx", "lbx", "ubx", "idxsbx", "Zl_e", "Zu_e", "zl_e", "zu_e"):
