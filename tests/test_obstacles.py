@@ -515,3 +515,59 @@ def test_obstacle_filter_fence_contains_the_thesis_start() -> None:
     z = list(ocp.idxbx).index(2)
     start = env.unwrapped.start
     assert ocp.lbx[z] < start[2] < ocp.ubx[z]
+
+
+def test_obstacle_filter_looks_ahead_over_a_ball_flight_and_tilt_has_no_upper_side() -> None:
+    from nmpc_gym.presets.crazyflie import OBSTACLE_FILTER_N
+
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0")
+    ocp, _ = obstacle_filter(env, "lcl")
+    base = env.unwrapped
+    # the look-ahead holds a ball over (nearly) its whole flight: 0.75 s of 0.4-0.8 s
+    assert ocp.N == OBSTACLE_FILTER_N
+    assert ocp.N * base.dt >= 0.9 * base.flight_time[1]
+    # the tilt row up_z >= cos(tilt_max): no (degenerate) upper side at up_z = 1
+    tilt = int(np.argmin(np.abs(np.asarray(ocp.lh[:2]) - np.cos(np.pi / 4))))
+    assert np.asarray(ocp.lh)[tilt] == pytest.approx(np.cos(np.pi / 4))
+    assert np.isinf(np.asarray(ocp.uh)[tilt])
+
+
+def _filter_episode(policy: str, seed: int, **filter_kwargs):
+    """One seeded episode of the obstacle filter over the hover / random policy among the
+    balls (the experiment's cases): ``(crash, closest centre distance [m])``."""
+    from nmpc_gym.experiments.obstacles import filtering as F
+    from nmpc_gym.experiments.obstacles.scenarios import START
+    from nmpc_gym.wrappers import NMPCSafetyFilter
+
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0", reference=START, start=START)
+    N = filter_kwargs.pop("N", None)
+    ocp, sp = obstacle_filter(env, "lcl", **({} if N is None else {"N": N}))
+    pol = F.HoverPolicy(env, START) if policy == "hover" else F.RandomPolicy(env, START, seed)
+    ws = filter_kwargs.pop("warm_start", F.WARM_START)
+    f = NMPCSafetyFilter(env, policy=pol, ocp=ocp, stage_params=sp, warm_start=ws)
+    _, info = f.reset(seed=seed)
+    dmin = np.inf
+    for _ in range(round(F.EPISODE / env.unwrapped.dt)):
+        _, _, term, trunc, info = f.step(None)
+        dmin = min(dmin, info["step_min_obstacle_distance"])
+        if term or trunc:
+            break
+    return info["crash"], dmin
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("policy", "seed"), [("hover", 0), ("hover", 3), ("random", 4)])
+def test_obstacle_filter_dodges_the_balls(policy: str, seed: int) -> None:
+    # the filter guarantee on a few of the experiment's episodes; the raw policy is hit on
+    # each (the balls aim at it), and so was the filter before (20 intervals, restarted at
+    # the rollout every sample: hover seed 0 collided at t = 0.54 s, seed 3 too with 50)
+    crash, dmin = _filter_episode(policy, seed)
+    assert crash == ""
+    assert dmin >= D_C - 0.03  # the clearance d_C (0.2 m) up to the soft band's give
+
+
+@pytest.mark.slow
+def test_old_obstacle_filter_setting_is_hit_by_a_ball() -> None:
+    # the setting before issue 12's fix, on the same episode: the test above can fail
+    crash, _ = _filter_episode("hover", 0, N=20, warm_start="reference")
+    assert crash == "collision"

@@ -22,7 +22,7 @@ The filter OCP is :func:`~nmpc_gym.presets.crazyflie.obstacle_filter`'s: the pre
 envelope (tilt <= 45 deg, speed, body rates, floor and the arena as soft L1 limits)
 with the obstacle rows, tracking with the weights (6.6), over
 :data:`~nmpc_gym.presets.crazyflie.OBSTACLE_FILTER_N` = 50 intervals of 15 ms (0.75 s:
-a ball is in view from its throw). The RTI is warm-started from its own shifted plan
+a ball is in view over nearly all of its 0.4-0.8 s flight). The RTI is warm-started from its own shifted plan
 (:data:`WARM_START`), the policy's rollout being the tracked reference: restarted at the
 rollout every sample (``"reference"``), one Gauss-Newton step from a plan through the
 ball never converges to the dodge (measured, hover policy, 8 episodes at N = 50: 1
