@@ -396,3 +396,33 @@ def test_merit_line_search_in_rti_gives_a_bounded_successful_step():
 def test_robustness_options_are_validated(kw):
     with pytest.raises(ValueError, match=next(iter(kw))):
         RTISolver(pendubot_ocp(), codegen=False, **kw)
+
+
+def test_interior_point_survives_large_barrier_weights_on_the_obstacle_filter():
+    """The obstacle filter (N = 50, Crazyflie, balls thrown at a hovering policy): barrier
+    weights ~1e12 on an almost active side cancel a Cholesky pivot of ``R + B^T P B``; the
+    interior point regularises it instead of failing to the dense 200-input QP (before:
+    66 of 400 steps there, up to 4.8 s each)."""
+    import gymnasium as gym
+
+    import nmpc_gym.experiments.obstacles.filtering as OF
+    from nmpc_gym.presets.crazyflie import obstacle_filter
+    from nmpc_gym.wrappers import NMPCSafetyFilter
+
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0", reference=OF.START, start=OF.START)
+    ocp, sp = obstacle_filter(env, "lcl")
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    f = NMPCSafetyFilter(
+        env, policy=OF.HoverPolicy(env, OF.START), ocp=ocp, stage_params=sp,
+        warm_start=OF.WARM_START,
+    )  # fmt: skip
+    f.reset(seed=1)
+    paths = []
+    for _ in range(200):
+        *_, term, trunc, info = f.step(None)
+        paths.append(f.solver.last_path)
+        assert not info["safety_filter"]["fallback"]
+        if term or trunc:
+            break
+    assert paths.count("riccati_ipm") >= 20
+    assert "qp" not in paths

@@ -438,12 +438,21 @@ int riccati(cond_args *a) {
             }
         }
         /* Cholesky Rb = L L^T (lower, in place) */
-        double scale = 0.0;
-        for (int i = 0; i < NU; ++i) scale = fmax(scale, fabs(Rb[i + i * NU]));
+        /* pivots relative to their own diagonal entry (a barrier or kink weight of 1e12
+         * on one input direction must not make the others look singular) */
+        double diag0[NU];
+        for (int i = 0; i < NU; ++i) diag0[i] = Rb[i + i * NU];
         for (int j = 0; j < NU; ++j) {
             double d = Rb[j + j * NU];
             for (int l = 0; l < j; ++l) d -= Rb[j + l * NU] * Rb[j + l * NU];
-            if (!(d > 1e-12 * scale) || !isfinite(d)) return (int)k + 1;
+            if (!isfinite(d)) return (int)k + 1;
+            if (!(d > 1e-12 * diag0[j])) {
+                /* in the interior point (input barriers bound) a pivot lost to cancellation
+                 * under barrier weights ~1e12 is regularised (an inexact Newton step, which
+                 * the method tolerates); elsewhere it means not positive definite */
+                if (!a->wu || !(diag0[j] > 0.0)) return (int)k + 1;
+                d = 1e-12 * diag0[j];
+            }
             d = sqrt(d);
             Rb[j + j * NU] = d;
             for (int i = j + 1; i < NU; ++i) {
