@@ -137,6 +137,9 @@ def summarize(rows: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any
         if form != "reference":
             sel = [r for r in runs if r.label == f"{goal}/{form}"]
             s = np.concatenate([r.solve_us for r in sel]) * 1e-3
+            # CPU time of the planner call (not the time waiting for a shared CPU)
+            cpu = np.concatenate([r.cpu_us for r in sel]) * 1e-3
+            path = np.concatenate([r.path for r in sel])
             ttg = [r["time_to_goal"] for r in rs]
             row.update(
                 collisions=int(sum(r["collision"] for r in rs)),
@@ -150,6 +153,11 @@ def summarize(rows: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any
                 solve_median_ms=float(np.median(s)),
                 solve_p99_ms=float(np.percentile(s, 99)),
                 solve_max_ms=float(s.max()),
+                cpu_median_ms=float(np.median(cpu)),
+                cpu_p99_ms=float(np.percentile(cpu, 99)),
+                cpu_max_ms=float(cpu.max()),
+                paths={str(k): int(n) for k, n in zip(*np.unique(path, return_counts=True),
+                                                      strict=True)},
                 fallbacks=int(sum(r["fallbacks"] for r in rs)),
                 first_plan_distance_median=_median(r["first_plan_distance"] for r in rs),
             )
@@ -216,7 +224,9 @@ def _print_table(summary: list[dict[str, Any]]) -> None:
         ("final_error_mean", "err[m]", "{:.3f}"), ("solve_median_ms", "med[ms]", "{:.2f}"),
         ("solve_mean_ms", "mean[ms]", "{:.2f}"),
         ("solve_p99_ms", "p99[ms]", "{:.2f}"), ("solve_max_ms", "max[ms]", "{:.1f}"),
-        ("fallbacks", "fb", "{}"), ("first_plan_distance_median", "plan1[m]", "{:.4f}"),
+        ("cpu_median_ms", "cpu_med", "{:.2f}"), ("cpu_p99_ms", "cpu_p99", "{:.2f}"),
+        ("cpu_max_ms", "cpu_max", "{:.1f}"), ("fallbacks", "fb", "{}"),
+        ("first_plan_distance_median", "plan1[m]", "{:.4f}"),
     ]  # fmt: skip
     print("  ".join(f"{h:>9}" for _, h, _ in cols))
     for r in summary:
