@@ -19,10 +19,10 @@ held over the horizon) is not used: a held input makes the quadrotor's predictio
 diverge within the horizon, and the filter then reacts to a flipped prediction.
 
 The filter OCP is :func:`~nmpc_gym.presets.crazyflie.obstacle_filter`'s: the preset's
-envelope (tilt <= 45 deg, speed, body rates, floor and the arena as soft L1 limits)
-with the obstacle rows, tracking with the weights (6.6), over
-:data:`~nmpc_gym.presets.crazyflie.OBSTACLE_FILTER_N` = 50 intervals of 15 ms (0.75 s:
-a ball is in view over nearly all of its 0.4-0.8 s flight). The RTI is warm-started from
+envelope (tilt <= 45 deg, speed, body rates, floor and the arena as soft L1 limits) with
+the obstacle rows, tracking with the weights (6.6), over
+:data:`~nmpc_gym.presets.crazyflie.OBSTACLE_FILTER_N` = 50 intervals of 15 ms (0.75 s: a
+ball is in view over nearly all of its 0.4-0.8 s flight). The RTI is warm-started from
 its own shifted plan (:data:`WARM_START`), the policy's rollout being the tracked
 reference: restarted at the rollout every sample (``"reference"``), one Gauss-Newton
 step from a plan through the ball never converges to the dodge (measured, hover policy,
@@ -30,11 +30,11 @@ step from a plan through the ball never converges to the dodge (measured, hover 
 tests the rollout's feasibility with the *first* stage's obstacle positions only, i.e.
 not against a ball still in flight. For each seeded episode the raw policy and the
 filtered ones (LCL and squared, ``--filters``) fly the same scene; writes
-``filter.json``, ``filter.csv`` (one row per episode: collisions, closest approach, the fraction of steps the filter modified the
-proposal, the filter's loop time per step) and ``filter.png`` (closest approach per
-episode). The seeds run one after the other over all cases and the files are rewritten
-after every seed (``episodes_completed`` in ``filter.json``): an interrupted run keeps
-the same number of episodes for every policy.
+``filter.json``, ``filter.csv`` (one row per episode: collisions, closest approach, the
+fraction of steps the filter modified the proposal, the filter's loop time per step) and
+``filter.png`` (closest approach per episode). The seeds run one after the other over
+all cases and the files are rewritten after every seed (``episodes_completed`` in
+``filter.json``): an interrupted run keeps the same number of episodes for every policy.
 """
 
 from __future__ import annotations

@@ -156,8 +156,10 @@ def summarize(rows: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any
                 cpu_median_ms=float(np.median(cpu)),
                 cpu_p99_ms=float(np.percentile(cpu, 99)),
                 cpu_max_ms=float(cpu.max()),
-                paths={str(k): int(n) for k, n in zip(*np.unique(path, return_counts=True),
-                                                      strict=True)},
+                paths={
+                    str(k): int(n)
+                    for k, n in zip(*np.unique(path, return_counts=True), strict=True)
+                },
                 fallbacks=int(sum(r["fallbacks"] for r in rs)),
                 first_plan_distance_median=_median(r["first_plan_distance"] for r in rs),
             )
