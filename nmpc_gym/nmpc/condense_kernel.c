@@ -32,6 +32,7 @@
 /* GCC/clang vector extension: 4 doubles, unaligned loads and stores allowed. */
 typedef double v4d __attribute__((vector_size(32), aligned(8)));
 #define NGEP (NGE > 0 ? NGE : 1)
+#define NGMAX (NGP > NGEP ? NGP : NGEP)
 
 typedef struct {
     /* inputs (CasADi prep buffers) */
@@ -339,6 +340,10 @@ static int penalised(const cond_args *a, long r0, int nr, int n, const double *H
         for (int i = 0; i < n; ++i) Hm[i + j * n] = Hk[i + j * ldh];
         gm[j] = gk[j];
     }
+    /* the penalised rows transposed (contiguous along the stage variables), then the
+     * rank-nr update H += C^T diag(w) C column by column with contiguous inner loops */
+    double CT[NW * NGMAX], wv[NGMAX];
+    int ni = 0;
     for (int i = 0; i < nr; ++i) {
         const double wi = a->wr[r0 + i];
         if (wi == 0.0 && a->qr[r0 + i] == 0.0) continue;
@@ -346,8 +351,17 @@ static int penalised(const cond_args *a, long r0, int nr, int n, const double *H
         for (int j = 0; j < n; ++j) {
             const double cj = Ck[i + j * nr];
             gm[j] += cj * e;
-            const double wc = wi * cj;
-            for (int l = 0; l < n; ++l) Hm[l + j * n] += wc * Ck[i + l * nr];
+            CT[j + ni * n] = cj;
+        }
+        wv[ni++] = wi;
+    }
+    for (int j = 0; j < n; ++j) {
+        double *Hj = Hm + j * n;
+        for (int q = 0; q < ni; ++q) {
+            const double wc = wv[q] * CT[j + q * n];
+            if (wc == 0.0) continue;
+            const double *cq = CT + q * n;
+            for (int l = 0; l < n; ++l) Hj[l] += wc * cq[l];
         }
     }
     return 1;
