@@ -212,10 +212,12 @@ def flight_limit_options(
     pos = [int(i) for i in pos_idx]
     up_z, rot = model.up_z, model.body_to_inertial
     lh = [float(np.cos(limits.tilt_max)), 0.0]
-    # the tilt row has no upper side (up_z <= 1 by construction; a finite 1 + 1e-9 is a
-    # soft side at the row's maximum, where the Riccati IPM broke down, found by the
-    # obstacles helper)
-    uh = [np.inf, float(limits.speed_max) ** 2]
+    # the tilt row's upper side 1 + 1e-9: up_z <= 1 always holds, but its linearisation
+    # does not; the side keeps the QP's attitude step where the linearisation is valid
+    # (without it, Crazyflie random proposals: largest body-rate excess per episode
+    # 0.09 -> 0.70 rad/s median, 0.86 -> 3.25 worst; the obstacle filter, N = 50, drops
+    # it: there the Riccati IPM broke down on it)
+    uh = [1.0 + 1e-9, float(limits.speed_max) ** 2]
     w_h = [
         limits.rho_crash / (1.0 - np.cos(limits.tilt_max)),
         limits.rho / float(limits.speed_max) ** 2,
