@@ -215,8 +215,8 @@ def flight_limit_options(
     # the tilt row's upper side 1 + 1e-9: up_z <= 1 always holds, but its linearisation
     # does not; the side keeps the QP's attitude step where the linearisation is valid
     # (without it, Crazyflie random proposals: largest body-rate excess per episode
-    # 0.09 -> 0.70 rad/s median, 0.86 -> 3.25 worst; the obstacle filter, N = 50, drops
-    # it: there the Riccati IPM broke down on it)
+    # 0.09 -> 0.70 rad/s median, 0.86 -> 3.25 worst; the obstacles helper saw the Riccati
+    # IPM break down on this side at N = 50, not seen here: 0 dense QPs in 66,700 steps)
     uh = [1.0 + 1e-9, float(limits.speed_max) ** 2]
     w_h = [
         limits.rho_crash / (1.0 - np.cos(limits.tilt_max)),
