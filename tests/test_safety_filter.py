@@ -650,3 +650,30 @@ def test_exact_l1_action_filter_stays_on_the_riccati_paths():
     assert excess <= 0.05
     assert paths.count("qp") <= 4, paths.count("qp")
     assert paths.count("riccati_active_set") >= 100  # the warm-started kinks settle
+
+
+def test_terminal_speed_set_keeps_a_harsh_bang_bang_inside_the_limits():
+    """The optional soft terminal set |dq_N| <= 0.25 dq_max (Pendubot preset): the
+    bench scenario's worst episode (bang-bang 1e3 N m held 50 steps, seed 84: 4.0 rad/s
+    beyond dq2's limit with the default action filter) stays within 0.05 rad/s."""
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=None)
+    env = NMPCSafetyFilter(raw, terminal_speed=0.25)
+    assert env.ocp.nh_e == 2 and np.allclose(env.ocp.uh_e, 0.25 * np.asarray(raw.unwrapped.dq_max))
+    dq_max = np.asarray(raw.unwrapped.dq_max)
+    rng = np.random.default_rng(84)
+    env.reset(seed=84)
+    x, sign, excess = env.unwrapped.state, 1.0, 0.0
+    for k in range(1000):
+        if k % 50 == 0:
+            sign = float(rng.choice([-1.0, 1.0]))
+        *_, info = env.step(np.array([1e3 * sign]))
+        x = info["state"]
+        excess = max(excess, float(np.max(np.abs(x[2:]) - dq_max)))
+    assert excess <= 0.05, excess
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.5, 1.5])
+def test_terminal_speed_out_of_range_raises(bad):
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    with pytest.raises(ValueError, match="terminal_speed"):
+        NMPCSafetyFilter(raw, terminal_speed=bad)

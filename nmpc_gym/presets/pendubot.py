@@ -8,6 +8,7 @@ every period from the caller (the env's ``dt``): a retargeted Pendubot (other ma
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -40,6 +41,15 @@ N_HORIZON = 10
 #: limit by 13 rad/s -- the state had left the viable set before the horizon saw it).
 ACTION_INTERVAL = 0.01
 ACTION_N = 30
+#: Penalty of the optional soft terminal set ``|dq_N| <= c dq_max`` (``terminal_speed=c``
+#: of :meth:`PendubotPreset.ocp`, e.g. ``NMPCSafetyFilter(env, terminal_speed=0.25)``)
+#: relative to the path limits' (0.01 was too weak to matter, 1.0 made the filter trade
+#: path violations for it). Off by default, measured (``bench filter`` scenarios, action
+#: filter): bang-bang 1e3 N m / 50 steps over 100 episodes, max velocity excess 4.0 rad/s
+#: in 6 episodes without it, 0.10 rad/s in 1 with ``c = 0.25`` (``c = 0.5``: 2.8 rad/s);
+#: but with it a benign proposal no longer passes unchanged whenever the arm moves
+#: faster than ``c dq_max`` at the end of the look-ahead (the free swing under gravity).
+TERMINAL_WEIGHT = 0.1
 ACTION_LOOKAHEAD = ACTION_N * ACTION_INTERVAL
 
 
@@ -143,6 +153,11 @@ FILTERED = {
 FILTERED_SHORT = {**FILTERED, "N": 3}
 
 
+def _states_at(idx: list[int], x: Any, p: Any) -> Any:
+    """``x[idx]`` (a picklable terminal-constraint expression)."""
+    return x[idx]
+
+
 class PendubotPreset(Preset):
     """OCP (4.1) with the model's limits; N = 10, rho = 40 (L2)."""
 
@@ -150,9 +165,33 @@ class PendubotPreset(Preset):
     rho = RHO
     filter_presets = {"filtered": FILTERED, "filtered-short": FILTERED_SHORT}  # noqa: RUF012
 
-    def ocp(self, model: Pendubot, **kw: Any) -> OCP:  # type: ignore[override]
+    def ocp(  # type: ignore[override]
+        self, model: Pendubot, *, terminal_speed: float | None = None, **kw: Any
+    ) -> OCP:
+        """OCP (4.1); ``terminal_speed`` (a fraction ``c`` of ``dq_max``, action filter)
+        adds the soft terminal set ``|dq_N| <= c dq_max`` (exact L1 with
+        :data:`TERMINAL_WEIGHT` times the path penalty: the path limits keep priority)."""
         kw.setdefault("W", list(W_STAGE))
         kw.setdefault("W_e", list(W_TERMINAL))
+        if terminal_speed is not None:
+            c = float(terminal_speed)
+            if not 0.0 < c <= 1.0:
+                raise ValueError(f"terminal_speed: expected a fraction in (0, 1], got {c!r}")
+            lim = model.state_limits
+            idx = list(lim.idx)
+            rho = float(kw.get("rho", self.rho))
+            n = len(idx)
+            z_path = np.full(n, rho) if kw.get("slack", "l2") == "l1" else np.zeros(n)
+            Z_path = np.zeros(n) if kw.get("slack", "l2") == "l1" else np.full(n, rho)
+            z_term = np.full(n, TERMINAL_WEIGHT * rho)
+            kw.update(
+                con_h_expr_e=functools.partial(_states_at, idx),
+                lh_e=c * np.asarray(lim.lb, dtype=float),
+                uh_e=c * np.asarray(lim.ub, dtype=float),
+                idxsh_e=list(range(n)),
+                Zl_e=np.r_[Z_path, np.zeros(n)], Zu_e=np.r_[Z_path, np.zeros(n)],
+                zl_e=np.r_[z_path, z_term], zu_e=np.r_[z_path, z_term],
+            )  # fmt: skip
         return super().ocp(model, **kw)
 
     def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
