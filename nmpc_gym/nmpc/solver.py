@@ -22,9 +22,10 @@ a primal-dual interior-point method whose Newton steps are Riccati sweeps
 (``"riccati_ipm"``: Mehrotra predictor-corrector over every soft side, hard row and input
 bound, its solution polished by the active set on the sets it identifies; ``ipm`` in
 ``condense_kernel.c``); or the condensed QP (2.37) in the ``N nu`` inputs with slack
-variables only on demand (``"qp"``, :class:`~nmpc_gym.nmpc.qp.DAQPDense`). Options for robustness far from the solution
-(Levenberg-Marquardt, merit line search, several SQP iterations under a time budget,
-the deadline rule of sec. 7.5.4) are off by default: plain RTI as in the thesis.
+variables only on demand (``"qp"``, :class:`~nmpc_gym.nmpc.qp.DAQPDense`). Options for
+robustness far from the solution (Levenberg-Marquardt, merit line search, several SQP
+iterations under a time budget, the deadline rule of sec. 7.5.4) are off by default:
+plain RTI as in the thesis.
 
 With the compiled preparation and the C kernel, a plain RTI :meth:`RTISolver.step` whose
 QP the shortcut solves is *one* call into C (``compiled_step``): the kernel calls the
