@@ -500,6 +500,14 @@ OBSTACLE_RICCATI_ITERS = 30
 #: 2 m in the filter preset's 20 intervals (0.3 s), where they came into view too late
 #: to dodge (hover policy: 4/4 episodes collided with 20 intervals, 0/10 with 50).
 OBSTACLE_FILTER_N = 50
+#: Obstacle rows of the safety filter: the thesis' exact L1 penalty (6.3e-f, (6.5)), not
+#: the planner's L2 band. A band row gives way by ``lambda / Z`` whenever its multiplier is
+#: positive, and a dodge that fights the tracked rollout and the envelope needs a large
+#: one; the exact penalty holds ``d_C`` up to ``lambda = mu_l``. ``nmpc-gym obstacles
+#: filter --scenes 100 --filters lcl``: with the band 3 collisions and 1 flip in 300
+#: episodes (hover seeds 27, 73, clutter seed 63, random seed 88); with L1 those four
+#: episodes fly clear. The new engine keeps L1 rows off the dense QP (Riccati IPM).
+OBSTACLE_FILTER_PENALTY = "l1"
 
 
 def obstacle_weights() -> tuple[np.ndarray, np.ndarray]:
@@ -748,14 +756,16 @@ def obstacle_filter(
         bounds: keep the envelope's soft box bounds (body rates, floor, geofence);
             ``False`` keeps its nonlinear rows (tilt, speed) and the floor as a row.
         constraint_options: options of :func:`obstacle_constraints` (``penalty``,
-            ``band``, ``band_weight``; default: the real-time L2 band).
+            ``band``, ``band_weight``; default: the exact L1 rows,
+            :data:`OBSTACLE_FILTER_PENALTY`).
         **options: further :class:`~nmpc_gym.nmpc.OCP` options (``N``, weights, ...).
     """
     base = env.unwrapped
     dt, substeps, model = _env_parts(env)
     if capacity is None:
         capacity = int(getattr(base, "n_balls", getattr(base, "n_spheres", 2)) or 1)
-    cons = obstacle_constraints(capacity, formulation, clearance, **(constraint_options or {}))
+    constraint_options = {"penalty": OBSTACLE_FILTER_PENALTY, **(constraint_options or {})}
+    cons = obstacle_constraints(capacity, formulation, clearance, **constraint_options)
     preset = CrazyfliePreset()
     opts: dict[str, Any] = {}
     env_h = None
