@@ -378,14 +378,14 @@ def test_obstacle_filter_ocp_stacks_envelope_and_obstacles(bounds: bool) -> None
     ocp, sp = obstacle_filter(env, "lcl", N=20, bounds=bounds)
     n_env = 2 if bounds else 3  # tilt, speed (+ the floor as a row)
     assert ocp.N == 20 and ocp.nh == n_env + 3 and ocp.nh_e == 3 and ocp.n_p == 12
-    # the real-time L2 band rows (zero L1 part); the thesis' L1 rows on request
-    np.testing.assert_array_equal(ocp.zl[-3:], 0.0)
-    np.testing.assert_array_equal(ocp.Zl[-3:], OBSTACLE_BAND_WEIGHT)
+    # the thesis' exact L1 rows (6.3e-f) with the penalties (6.5); the L2 band on request
+    np.testing.assert_array_equal(ocp.zl[-3:], 14.5e3)
+    np.testing.assert_array_equal(ocp.Zl[-3:], 0.0)
     np.testing.assert_array_equal(ocp.lh[-3:], 0.0)
     ocp1, _ = obstacle_filter(env, "lcl", N=20, bounds=bounds,
-                              constraint_options={"penalty": "l1"})  # fmt: skip
-    np.testing.assert_array_equal(ocp1.zl[-3:], 14.5e3)
-    np.testing.assert_array_equal(ocp1.Zl[-3:], 0.0)
+                              constraint_options={"penalty": "l2"})  # fmt: skip
+    np.testing.assert_array_equal(ocp1.zl[-3:], 0.0)
+    np.testing.assert_array_equal(ocp1.Zl[-3:], OBSTACLE_BAND_WEIGHT)
     assert (len(ocp.idxsbx) > 0) == bounds
     env.reset(seed=0)
     P = sp(env, 0.015 * np.arange(21))
@@ -517,7 +517,7 @@ def test_obstacle_filter_fence_contains_the_thesis_start() -> None:
     assert ocp.lbx[z] < start[2] < ocp.ubx[z]
 
 
-def test_obstacle_filter_looks_ahead_over_a_ball_flight_and_tilt_has_no_upper_side() -> None:
+def test_obstacle_filter_looks_ahead_over_a_ball_flight_with_exact_l1_rows() -> None:
     from nmpc_gym.presets.crazyflie import OBSTACLE_FILTER_N
 
     env = gym.make("nmpc_gym/CrazyflieBalls-v0")
@@ -526,10 +526,10 @@ def test_obstacle_filter_looks_ahead_over_a_ball_flight_and_tilt_has_no_upper_si
     # the look-ahead holds a ball over (nearly) its whole flight: 0.75 s of 0.4-0.8 s
     assert ocp.N == OBSTACLE_FILTER_N
     assert ocp.N * base.dt >= 0.9 * base.flight_time[1]
-    # the tilt row up_z >= cos(tilt_max): no (degenerate) upper side at up_z = 1
-    tilt = int(np.argmin(np.abs(np.asarray(ocp.lh[:2]) - np.cos(np.pi / 4))))
-    assert np.asarray(ocp.lh)[tilt] == pytest.approx(np.cos(np.pi / 4))
-    assert np.isinf(np.asarray(ocp.uh)[tilt])
+    # the obstacle rows (last two, 2 balls) are the thesis' exact L1 rows (6.3e-f), (6.5)
+    np.testing.assert_array_equal(ocp.zl[-2:], 14.5e3)
+    np.testing.assert_array_equal(ocp.zu[-2:], 14.2e3)
+    np.testing.assert_array_equal(ocp.Zl[-2:], 0.0)
 
 
 def _filter_episode(policy: str, seed: int, **filter_kwargs):
@@ -540,8 +540,9 @@ def _filter_episode(policy: str, seed: int, **filter_kwargs):
     from nmpc_gym.wrappers import NMPCSafetyFilter
 
     env = gym.make("nmpc_gym/CrazyflieBalls-v0", reference=START, start=START)
-    N = filter_kwargs.pop("N", None)
-    ocp, sp = obstacle_filter(env, "lcl", **({} if N is None else {"N": N}))
+    keys = ("N", "constraint_options")
+    ocp, sp = obstacle_filter(env, "lcl", **{k: filter_kwargs.pop(k) for k in keys
+                                               if k in filter_kwargs})  # fmt: skip
     pol = F.HoverPolicy(env, START) if policy == "hover" else F.RandomPolicy(env, START, seed)
     ws = filter_kwargs.pop("warm_start", F.WARM_START)
     f = NMPCSafetyFilter(env, policy=pol, ocp=ocp, stage_params=sp, warm_start=ws)
@@ -556,18 +557,26 @@ def _filter_episode(policy: str, seed: int, **filter_kwargs):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("policy", "seed"), [("hover", 0), ("hover", 3), ("random", 4)])
+@pytest.mark.parametrize(
+    ("policy", "seed"), [("hover", 0), ("hover", 3), ("hover", 73), ("random", 88)]
+)
 def test_obstacle_filter_dodges_the_balls(policy: str, seed: int) -> None:
     # the filter guarantee on a few of the experiment's episodes; the raw policy is hit on
-    # each (the balls aim at it), and so was the filter before (20 intervals, restarted at
-    # the rollout every sample: hover seed 0 collided at t = 0.54 s, seed 3 too with 50)
+    # each (the balls aim at it), and so was the filter before: 20 intervals restarted at
+    # the rollout every sample (hover seed 0 collided at t = 0.54 s, seed 3 too with 50
+    # intervals); 50 intervals with the L2 band rows (hover 73 collided, random 88 flipped)
     crash, dmin = _filter_episode(policy, seed)
     assert crash == ""
-    assert dmin >= D_C - 0.03  # the clearance d_C (0.2 m) up to the soft band's give
+    assert dmin >= D_C - 0.005  # the exact penalty holds d_C (0.2 m)
 
 
 @pytest.mark.slow
-def test_old_obstacle_filter_setting_is_hit_by_a_ball() -> None:
-    # the setting before issue 12's fix, on the same episode: the test above can fail
-    crash, _ = _filter_episode("hover", 0, N=20, warm_start="reference")
+@pytest.mark.parametrize(
+    ("seed", "kwargs"),
+    [(0, {"N": 20, "warm_start": "reference", "constraint_options": {"penalty": "l2"}}),
+     (73, {"constraint_options": {"penalty": "l2"}})],
+)  # fmt: skip
+def test_old_obstacle_filter_settings_are_hit_by_a_ball(seed: int, kwargs) -> None:
+    # the settings before issue 12's fix, on the same episodes: the test above can fail
+    crash, _ = _filter_episode("hover", seed, **kwargs)
     assert crash == "collision"

@@ -2,7 +2,7 @@
 
 :class:`~nmpc_gym.wrappers.NMPCSafetyFilter` with the obstacle OCP and the predicted
 obstacle positions of :func:`~nmpc_gym.presets.crazyflie.obstacle_filter` (the
-real-time L2 band rows, per-stage nearest obstacles) over three policies that know
+thesis' exact L1 rows (6.3e-f), per-stage nearest obstacles) over three policies that know
 nothing of the obstacles:
 
 * ``straight`` — flies the straight line from the start to ``p_1^d``: the saturated LQR
