@@ -478,16 +478,17 @@ def smooth_step(
 # ---------------------------------------------------------------------------- obstacles (ch. 6)
 #: Clearance ``d_C`` of sec. 6.4.1 [m] (robot size, obstacle size and a safety margin).
 OBSTACLE_CLEARANCE = 0.2
-#: Real-time obstacle rows (the default of the planner and filter presets): an L2 band
+#: Real-time obstacle rows (the default of the planner presets): an L2 band
 #: ``||p - o|| >= d_C + OBSTACLE_BAND`` with ``Z = OBSTACLE_BAND_WEIGHT`` per m^2 of
 #: distance (the same per metre for (6.1) and (6.2)) instead of the exact L1 penalty of
-#: (6.3a). Why: a violated pure-L1 side sits at the kink of its penalty, which the
-#: engine's Riccati active set cannot represent, so every constrained RTI went to the
-#: dense QP in 200 inputs (median 8.6 ms, p99 27 ms, up to 2 s in the clutter); with
-#: the L2 band every constrained RTI of the balls / clutter runs stays in the O(N)
-#: Riccati active set (median 0.6-0.8 ms). The band's violation is ``lambda / Z``
-#: (below 2 mm at these weights), so ``d_C`` itself holds. ``penalty="l1"`` is the
-#: thesis' exact formulation.
+#: (6.3a). Why: the engine's Riccati active set stays on the band rows, while exact-L1
+#: rows leave it for the Riccati interior point on 1-2.5 % of the constrained RTIs
+#: (``nmpc-gym obstacles balls|clutter --scenes 50`` at 3a68fae, N = 50, CPU time of the
+#: planner call: p99 1.1 / 1.2 ms with the band vs LCL 1.6-1.7 / 5.5 ms and squared
+#: 4.2-5.4 / 6.7 ms with L1 for balls / clutter; max 4.3 vs 11.7 ms; medians 0.55 ms
+#: for all; 0 violations for all). The band's violation is ``lambda / Z`` (below 2 mm at
+#: these weights), so ``d_C`` itself holds. ``penalty="l1"`` is the thesis' exact
+#: formulation (the safety filter's default, :data:`OBSTACLE_FILTER_PENALTY`).
 OBSTACLE_BAND = 0.003
 OBSTACLE_BAND_WEIGHT = 1.0e6
 OBSTACLE_PENALTY = "l2"
