@@ -10,9 +10,10 @@ weights (6.6)). Five planners fly every scene: ``lcl`` and ``squared`` with the
 real-time L2 band rows (:data:`~nmpc_gym.presets.crazyflie.OBSTACLE_BAND`: every
 constrained RTI in the O(N) Riccati active set), ``lcl_tight`` (the same with ``d_C``
 tightened by the incursion between nodes, sec. 6.3.2), and ``lcl_l1`` / ``squared_l1``
-with the thesis' exact L1 rows and penalties (6.5) (the dense QP whenever an obstacle
-row is active). With more spheres than slots each stage constrains the spheres nearest
-to the shifted plan at that stage. Scene ``s`` is ``env.reset(seed=s)``; the scenes
+with the thesis' exact L1 rows and penalties (6.5) (the Riccati active set with the L1
+kinks, the Riccati interior point on the 1-2.5 % of RTIs where it does not settle).
+With more spheres than slots each stage constrains the spheres nearest to the shifted
+plan at that stage. Scene ``s`` is ``env.reset(seed=s)``; the scenes
 (throws / spheres) are written to ``<name>_scenes.json`` with their seeds, and each
 run flies 4 s (the 3 s reference and 1 s of hover).
 
