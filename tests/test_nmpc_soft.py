@@ -426,3 +426,34 @@ def test_interior_point_survives_large_barrier_weights_on_the_obstacle_filter():
             break
     assert paths.count("riccati_ipm") >= 20
     assert "qp" not in paths
+
+
+def test_interior_point_returns_a_nearly_converged_iterate_instead_of_the_dense_qp():
+    """A step of the obstacle filter (N = 50; captured by the obstacles experiment,
+    ``tests/data/obstacle_filter_ipm_stall.npz``) on which the interior point stalls at
+    mu ~ 1e-7, short of IPM_TOL: it returns that iterate (flagged inexact, it meets
+    IPM_ACCEPT) instead of leaving the step to the dense 200-input QP (43-150 ms here,
+    seconds inside the loop)."""
+    from pathlib import Path
+
+    import gymnasium as gym
+
+    from nmpc_gym.presets.crazyflie import obstacle_filter
+
+    cap = np.load(Path(__file__).parent / "data" / "obstacle_filter_ipm_stall.npz")
+    env = gym.make("nmpc_gym/CrazyflieBalls-v0", reference=(0, 0, 0.4), start=(0, 0, 0.4))
+    ocp, _ = obstacle_filter(env, "lcl", N=50)
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    s = RTISolver(ocp, shift=False)
+    s.set_params(cap["P"])
+    s.set_reference(np.hstack([cap["Xr"][:-1], cap["Ur"]]), cap["Xr"][-1])
+    s.init_trajectory(cap["X"], cap["U"])
+    r = s.step(cap["x0"])
+    assert r.status == "success" and not r.fallback
+    assert s.last_path == "riccati_ipm"
+    assert s._cc._ipm_args.inexact == 1
+    assert (
+        np.all(np.isfinite(r.u))
+        and np.all(r.u0 >= ocp.lbu - 1e-9)
+        and np.all(r.u0 <= ocp.ubu + 1e-9)
+    )

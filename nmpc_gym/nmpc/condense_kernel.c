@@ -880,7 +880,8 @@ int active_set(cond_args *a, const double *dx0, double *dx, double *du, double *
  *
  * In/out: dx, du, rows hold the iterate (in: any start, e.g. the shortcut's step; out:
  * the QP's solution), slack (nsd) the slacks. Returns the iterations (> 0) or 0 (not
- * converged within max_iter, a non-PD reduced Hessian, non-finite values).
+ * converged within max_iter even to IPM_ACCEPT, a non-PD reduced Hessian, non-finite
+ * values); p->inexact says the iterate met only IPM_ACCEPT.
  */
 typedef struct {
     long nsd;                  /* row sides */
@@ -902,9 +903,12 @@ typedef struct {
     int *fix, *act;
     long nact;
     double *Ps, *Ls;           /* N NX NX, N NU NU work: the factors of the predictor */
+    long inexact;              /* out: 1 if the iterate was accepted at IPM_ACCEPT */
 } ipm_args;
 
 #define IPM_RES 1e-9
+#define IPM_ACCEPT 1e-8
+#define IPM_RES_ACCEPT 1e-6
 
 long ipm_work_size(long N, long nsd) {
     const long m = nsd + 2 * N * NU;
@@ -1145,8 +1149,26 @@ int ipm(cond_args *a, ipm_args *p, const double *dx0, double *dx, double *du, do
             rho_d *= 1.0 - alpha;
         }
     }
-    p->mu_out = mu;
-    if (it >= p->max_iter) return 0;
+    p->inexact = 0;
+    if (it >= p->max_iter) {
+        /* not converged to tol within max_iter: a nearly converged iterate (complementarity
+         * below IPM_ACCEPT, linear residuals below IPM_RES_ACCEPT) is returned rather than
+         * leaving the step to the dense QP (seconds at N = 50 for the last digits) */
+        mu = 0.0;
+        double rpmax = 0.0;
+        for (long q = 0; q < nact; ++q) {
+            const long j = act[q];
+            mu += t[j] * lam[j] + (kind[j] == 1 ? s[j] * nu[j] : 0.0);
+            rpmax = dmax(rpmax, fabs(g[j] + s[j] - t[j]));
+        }
+        mu /= (double)nact;
+        p->mu_out = mu;
+        if (!(mu < IPM_ACCEPT * zmax && rpmax < IPM_RES_ACCEPT && rho_d < IPM_RES_ACCEPT))
+            return 0;
+        p->inexact = 1;
+    } else {
+        p->mu_out = mu;
+    }
     if (!all_finite(dx, ndx) || !all_finite(du, nU)) return 0;
     for (long j = 0; j < nsd; ++j) p->slack[j] = p->soft[j] ? dmax(s[j], 0.0) : 0.0;
     /* (a pure-L2 side's free slack is negative where the row holds: its slack is 0) */

@@ -289,6 +289,7 @@ class _IpmArgs(ctypes.Structure):
         + [(n, ctypes.c_void_p) for n in ("fix", "act")]
         + [("nact", ctypes.c_long)]
         + [(n, ctypes.c_void_p) for n in ("Ps", "Ls")]
+        + [("inexact", ctypes.c_long)]
     )
 
 
