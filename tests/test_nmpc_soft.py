@@ -457,3 +457,29 @@ def test_interior_point_returns_a_nearly_converged_iterate_instead_of_the_dense_
         and np.all(r.u0 >= ocp.lbu - 1e-9)
         and np.all(r.u0 <= ocp.ubu + 1e-9)
     )
+
+
+def test_dense_qp_off_falls_back_instead_of_solving_the_dense_qp():
+    """``dense_qp=False``: a step no Riccati path solves (here: both disabled, limits
+    active) falls back (bounded time) with a finite input inside its bounds; the
+    default solves it."""
+    ocp = cartpole_soft_ocp(slack="l1")
+    _kernel_or_skip(ocp.nx, ocp.nu, ocp.nbx + ocp.nh, ocp.nbx + ocp.nh_e)
+    kw = {"condensing": "c", "codegen": False, "riccati_iters": 0, "ipm_iters": 0}
+    a = RTISolver(ocp, dense_qp=False, **kw)
+    b = RTISolver(ocp, **kw)
+    F = ocp.discrete_dynamics()
+    x = np.zeros(4)
+    for _ in range(60):  # the closed loop of b until a step needs the dense QP
+        X, U = b.X.copy(), b.U.copy()
+        rb = b.step(x)
+        if b.last_path == "qp":
+            break
+        x = np.asarray(F(x, rb.u0, np.zeros(0), 0.02)).ravel()
+    assert b.last_path == "qp" and rb.status == "success"
+    a.init_trajectory(X, U)
+    ra = a.step(x)
+    assert ra.fallback and ra.status == "qp_failed" and a.last_path == "none"
+    assert np.all(np.isfinite(ra.u0)) and abs(float(ra.u0[0])) <= 4.0
+    with pytest.raises(TypeError, match="dense_qp"):
+        RTISolver(ocp, dense_qp="no", **kw)

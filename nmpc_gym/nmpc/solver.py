@@ -219,6 +219,11 @@ class RTISolver(Rebuildable):
             does not settle, the QP is solved by a primal-dual interior-point method
             whose Newton steps are Riccati sweeps (``O(N)``, every soft side and bound
             included); 0 goes to the dense QP instead.
+        dense_qp: with the C kernel and ``daqp_condensed``, solve the dense condensed QP
+            when the Riccati paths do not apply (exact, but at N = 50 a dense QP with
+            hundreds of slack columns can take seconds); ``False`` falls back instead
+            (status ``"qp_failed"``, the shifted previous plan's input: a bounded step
+            time for real-time loops).
         compiled_step: with the compiled preparation and the C kernel
             (``daqp_condensed``), run a plain RTI step (``sqp_iters=1``, no budget, no
             line search, no Levenberg-Marquardt) as *one* call into C: the kernel calls
@@ -254,6 +259,7 @@ class RTISolver(Rebuildable):
         c_glue: bool = True,
         compiled_step: bool = True,
         ipm_iters: int = 50,
+        dense_qp: bool = True,
     ) -> None:
         # issue 14: argument types first (TypeError), before anything is built
         for key, val in (("qp_solver", qp_solver), ("condensing", condensing)):
@@ -277,6 +283,7 @@ class RTISolver(Rebuildable):
             raise ValueError("RTISolver.qp_solver: 'daqp_condensed' needs daqp (pip install daqp)")
         self.c_glue = bool(c_glue)
         ipm_iters = as_int("ipm_iters", ipm_iters, 0, 1000, where="RTISolver")
+        self.dense_qp = as_bool("dense_qp", dense_qp, where="RTISolver")
         compiled_step = as_bool("compiled_step", compiled_step, where="RTISolver")
         self.levenberg_marquardt = float(levenberg_marquardt)
         if not (math.isfinite(self.levenberg_marquardt) and self.levenberg_marquardt >= 0):
@@ -1134,6 +1141,9 @@ class RTISolver(Rebuildable):
                 return RTIStatus.SUCCESS, self._dxb, self._dvf, ipm_it, tq
             self._fast_miss = True
             tqp0 += (time.perf_counter() - t1) * 1e6
+            if not self.dense_qp:  # bounded time: fall back instead of the dense QP
+                self.last_path = "none"
+                return RTIStatus.QP_FAILED, None, None, 0, tqp0
         self.last_path = "qp"
         if not self._cond_ready:
             self._finite = cc.condense()

@@ -143,6 +143,11 @@ def _episode(env: Any, step, seed: int, steps: int) -> dict[str, Any]:
     }
 
 
+#: The filter's RTI options: no dense QP when the Riccati paths fail (at N = 50 it took
+#: up to 1.5-5.7 s on 11 of 300 episodes; the step falls back to the shifted plan instead)
+SOLVER_OPTIONS = {"dense_qp": False}
+
+
 class _Case:
     """One (env, policy) case: the env, the LCL and squared filter OCPs, one seeded episode
     of the raw policy and of each filter at a time."""
@@ -174,6 +179,7 @@ class _Case:
             f = NMPCSafetyFilter(
                 env, policy=self.make_policy(seed), ocp=ocp, stage_params=sp,
                 codegen=self.opts.codegen, warm_start=WARM_START,
+                solver_options=SOLVER_OPTIONS,
             )  # fmt: skip
             r = _episode(f, lambda f=f: f.step(None), seed, self.steps)
             rows.append({**tag, "filter": form, **r})
