@@ -239,6 +239,8 @@ class SafetyFilter(Rebuildable):
             self._h_fun = BufferedFunction(ca.Function("h", [ocp.x, ocp.u, ocp.pp], [ocp.h_expr]))
             self._lh, self._uh = np.asarray(ocp.lh, float), np.asarray(ocp.uh, float)
         self._last_p = np.zeros(ocp.pp.numel()) if ocp.n_p else np.zeros(0)
+        #: the stage parameters of the last call, (N+1, n_p) (None: all stages _last_p)
+        self._stage_p: np.ndarray | None = None
         self._stats_reset()
 
     # ------------------------------------------------------------------ public API
@@ -350,6 +352,7 @@ class SafetyFilter(Rebuildable):
         if P is not None:
             self.solver.set_params(P)
             self._last_p = P[0]
+            self._stage_p = P
         repaired = False
         if np.all(np.isfinite(x)):
             if a is None:
@@ -517,7 +520,9 @@ class SafetyFilter(Rebuildable):
         if self._h_fun is None:
             return True
         for k in range(1, self.ocp.N):
-            h = self._h_fun(self._X[k], self._U[k], self._last_p)[0].ravel()
+            # each stage with its own parameters (moving obstacles: where the ball is then)
+            pk = self._last_p if self._stage_p is None else self._stage_p[k]
+            h = self._h_fun(self._X[k], self._U[k], pk)[0].ravel()
             if np.any(h < self._lh) or np.any(h > self._uh):
                 return False
         return True

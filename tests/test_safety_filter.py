@@ -677,3 +677,29 @@ def test_terminal_speed_out_of_range_raises(bad):
     raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
     with pytest.raises(ValueError, match="terminal_speed"):
         NMPCSafetyFilter(raw, terminal_speed=bad)
+
+
+def test_auto_warm_start_checks_each_stage_with_its_own_parameters():
+    """``warm_start="auto"`` accepts the proposal's rollout only if it meets the nonlinear
+    constraints at every stage with *that stage's* parameters (a ball in flight is
+    elsewhere later): a ceiling that holds now but drops later in the horizon rejects the
+    rollout (before: every stage was checked with stage 0's parameters)."""
+    env = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    lim = {"n_p": 1, "con_h_expr": lambda x, u, p: x[2] - p[0], "lh": [-1e3], "uh": [0.0],
+           "idxsh": [0], "Zl": [0.0, 0.0, 0.0], "Zu": [0.0, 0.0, 0.0],
+           "zl": [1e4, 1e4, 1e4], "zu": [1e4, 1e4, 1e4], "warm_start": "auto"}  # fmt: skip
+    f = NMPCSafetyFilter(env, codegen=False, **lim)
+    f.reset(seed=0)
+    core = f.core
+    N = core.ocp.N
+    x = env.unwrapped.state
+    core._X[:] = x
+    core._X[:, 2] = 0.5  # dq1 = 0.5 rad/s along the rollout
+    core._U[:] = 0.0
+    high = np.full((N + 1, 1), 1.0)
+    core._last_p, core._stage_p = high[0], high
+    assert core._reference_feasible()
+    dropping = high.copy()
+    dropping[N // 2 :] = 0.2  # later stages: the ceiling is below the rollout
+    core._last_p, core._stage_p = dropping[0], dropping
+    assert not core._reference_feasible()
