@@ -732,7 +732,8 @@ def obstacle_filter(
 ) -> tuple[OCP, Any]:
     """The safety filter's OCP among the obstacles of ``env`` and its ``stage_params``.
 
-    ``NMPCSafetyFilter(env, ocp=ocp, stage_params=stage_params)`` then keeps the
+    ``NMPCSafetyFilter(env, ocp=ocp, stage_params=stage_params,
+    solver_options={"dense_qp": False})`` then keeps the
     Crazyflie ``clearance`` (``d_C``, 0.2 m) away from every obstacle centre, whatever
     the policy proposes, within the flight envelope of the filter preset. The OCP is
     the preset's filter OCP (:class:`CrazyfliePreset`: the env's period with its ERK4
@@ -743,6 +744,10 @@ def obstacle_filter(
     terminal one). In ``"reference"`` mode the rollout is tracked with the weights
     (6.6) of ch. 6: those of 5.4.3 leave rotations almost free (attitude 1e-3, rates
     1e-5), and a dodge then flips the vehicle when the envelope is off.
+
+    With ``dense_qp=False`` a step that no Riccati path of the engine solves falls back
+    to the shifted plan instead of the dense 200-input QP (up to seconds at N = 50; the
+    obstacles experiment's ``SOLVER_OPTIONS``).
 
     Args:
         env: an obstacle env (``nmpc_gym/CrazyflieBalls-v0``, ``CrazyflieClutter-v0``) or
