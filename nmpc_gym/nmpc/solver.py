@@ -1118,23 +1118,22 @@ class RTISolver(Rebuildable):
                 dvf, nsr = self._dvf, self._nsr
                 # polish: the interior point's active sets (written into the guess of the
                 # active set) give the exact solution in a sweep or two if they are right
-                kx, ku, kr = self._ipm_keep
-                np.copyto(kx, self._dxb)
-                np.copyto(ku, self._dub)
-                np.copyto(kr, self._rowb)
-                self._as_warm[0] = 1
-                if self._riccati_iters and cc.active_set(self._afwd) > 0:
-                    dvf[:nU] = self._dub
-                    dvf[nU:] = self._side_s[: 2 * nsr]
-                else:
-                    np.copyto(self._dxb, kx)
-                    np.copyto(self._dub, ku)
-                    np.copyto(self._rowb, kr)
-                    dvf[:nU] = self._dub
-                    dvf[nU:] = self._ipm_slack[: 2 * nsr]
-                    self._as_warm[0] = 1 if self._riccati_iters else 0
-                    if self._riccati_iters:
-                        self._warm_from_qp(dvf, lbdu, ubdu)
+                polished = False
+                if self._riccati_iters:
+                    kx, ku, kr = self._ipm_keep
+                    np.copyto(kx, self._dxb)
+                    np.copyto(ku, self._dub)
+                    np.copyto(kr, self._rowb)
+                    self._as_warm[0] = 1
+                    polished = cc.active_set(self._afwd) > 0
+                    if not polished:  # keep the interior point's solution and its sets
+                        np.copyto(self._dxb, kx)
+                        np.copyto(self._dub, ku)
+                        np.copyto(self._rowb, kr)
+                dvf[:nU] = self._dub
+                dvf[nU:] = self._side_s[: 2 * nsr] if polished else self._ipm_slack[: 2 * nsr]
+                if self._riccati_iters and not polished:
+                    self._warm_from_qp(dvf, lbdu, ubdu)
                 self._fast_miss = False
                 self.last_path = "riccati_ipm"
                 tq = (time.perf_counter() - t1) * 1e6
