@@ -108,7 +108,9 @@ class SafetyFilter(Rebuildable):
     1. **Action filter** — ``filt(x, a)``: ``a`` is the proposed input; held over the
        horizon, its rollout on the model is the reference, and the first NMPC input is
        returned. If the reference satisfies every constraint, the optimum *is* the
-       reference and the proposal passes unchanged.
+       reference and the proposal passes unchanged. If not, ``proposal_reference``
+       says what is tracked: the held rollout, or (``"first"``) the proposal on the
+       first input and the filter's own shifted plan beyond it.
     2. **Reference policy** (thesis ch. 4) — ``filt(x)`` with ``policy`` given: the
        policy is rolled out on the model from ``x`` over the horizon (closed loop) and
        the NMPC tracks that state-control trajectory.
@@ -133,6 +135,16 @@ class SafetyFilter(Rebuildable):
         solver_options: further :class:`~nmpc_gym.nmpc.RTISolver` options, e.g.
             ``{"sqp_iters": 2}`` or ``{"levenberg_marquardt": 1.0}`` (robust iterations).
         tol: ``|applied - proposed|`` above this counts as modified.
+        proposal_reference: what a proposal is the reference of when its rollout breaks
+            a constraint (action filter). ``"held"`` (default): of every input of the
+            horizon (the proposal held over it). ``"first"``: of the first input only,
+            the rest of the horizon tracking the filter's own shifted plan (the solver's
+            iterate) -- a predictive safety filter in the sense of Wabersich & Zeilinger:
+            the continuation is a backup plan kept close to the last one, not a held
+            input, so each new proposal changes the plan only as far as the first input
+            needs. A proposal whose rollout satisfies every constraint passes unchanged
+            in both (``warm_start="auto"``). Needs a carried-over plan: ``"first"``
+            requires ``warm_start`` ``"auto"`` or ``"shift"``.
 
     Raises:
         TypeError: if ``policy`` is not a :class:`~nmpc_gym.protocols.StatePolicy`.
@@ -153,6 +165,7 @@ class SafetyFilter(Rebuildable):
         codegen: bool = True,
         tol: float = 1e-6,
         solver_options: dict[str, Any] | None = None,
+        proposal_reference: str = "held",
     ) -> None:
         if not isinstance(model, Model):
             raise TypeError(f"SafetyFilter: model must be a Model, got {type(model).__name__}")
@@ -182,6 +195,17 @@ class SafetyFilter(Rebuildable):
             else as_finite_float("period", period, 0.0, 1e3, lo_open=True, where=where)
         )
         tol = as_finite_float("tol", tol, 0.0, where=where)
+        if proposal_reference not in ("held", "first"):
+            raise ValueError(
+                "SafetyFilter: proposal_reference must be 'held' or 'first', "
+                f"got {proposal_reference!r}"
+            )
+        if proposal_reference == "first" and warm_start == "reference":
+            raise ValueError(
+                "SafetyFilter: proposal_reference='first' tracks the shifted plan beyond the "
+                "first input; it needs warm_start 'auto' or 'shift', got 'reference'"
+            )
+        self.proposal_reference = proposal_reference
         self.model, self.ocp, self.policy = model, ocp, policy
         self.period, self.warm_start, self.tol = period, warm_start, float(tol)
         self._uniform = bool(np.all(h == h[0]))
@@ -362,10 +386,26 @@ class SafetyFilter(Rebuildable):
             repaired = self._sanitize_reference()
             t1 = time.perf_counter()
             nx = self.model.nx
-            self._yref[:, :nx] = self._X[:-1]
-            self._yref[:, nx:] = self._U
-            self.solver.set_reference(self._yref, self._X[-1])
             feasible = self.warm_start == "auto" and self._reference_feasible()
+            if (
+                a is not None
+                and self.proposal_reference == "first"
+                and self._initialised
+                and not feasible
+            ):
+                # the proposal is the first input's reference; beyond it, the filter's
+                # own shifted plan (the solver's iterate): the continuation stays near a
+                # plan instead of a held input's rollout
+                PX, PU = self.solver.X, self.solver.U
+                self._yref[:, :nx] = PX[:-1]
+                self._yref[0, :nx] = x
+                self._yref[:, nx:] = PU
+                self._yref[0, nx:] = self._U[0]
+                self.solver.set_reference(self._yref, PX[-1])
+            else:
+                self._yref[:, :nx] = self._X[:-1]
+                self._yref[:, nx:] = self._U
+                self.solver.set_reference(self._yref, self._X[-1])
             if (
                 self.warm_start == "reference"
                 or feasible

@@ -12,8 +12,13 @@ from nmpc_gym.wrappers import NMPCSafetyFilter
 
 DQ_MAX = np.array(Pendubot().params.dq_max)
 U_MAX = Pendubot().params.u_max
-# The "long horizon" configuration: 10 intervals of 10 ms, a stiff L2 slack penalty.
-LONG = {"N": 10, "dt": 0.01, "slack": "l2", "rho": 1e4, "warm_start": "shift"}
+# The "long horizon" configuration: 10 intervals of 10 ms, a stiff L2 slack penalty, the
+# proposal held over the horizon as the reference (with a 0.1 s look-ahead the filter
+# needs that much foresight; the default action filter looks 0.6 s ahead).
+LONG = {
+    "N": 10, "dt": 0.01, "slack": "l2", "rho": 1e4, "warm_start": "shift",
+    "proposal_reference": "held",
+}  # fmt: skip
 
 
 def make(**kw) -> NMPCSafetyFilter:
@@ -58,7 +63,7 @@ def test_violent_policy_is_kept_inside_the_velocity_bounds():
 
 def test_benign_policy_passes_unchanged():
     """A proposal whose held rollout respects the limits over the whole look-ahead (here
-    300 ms) passes exactly: the filter starts the RTI at that feasible rollout."""
+    0.6 s) passes exactly: the filter starts the RTI at that feasible rollout."""
     f = make()
     f.reset(seed=1)
     for k in range(300):
@@ -71,8 +76,9 @@ def test_benign_policy_passes_unchanged():
 
 
 def test_a_proposal_that_would_break_a_limit_later_is_changed_now():
-    """0.05 N m held for 300 ms would take dq2 past its limit: the action filter (300 ms
-    look-ahead) already trims the input, by a little, long before the limit is reached."""
+    """0.05 N m held over the look-ahead would take dq2 past its limit: the action filter
+    (0.6 s look-ahead) already trims the input, by a little, long before the limit is
+    reached."""
     f = make()
     f.reset(seed=1)
     changed = []
@@ -396,12 +402,14 @@ def test_default_shooting_interval_is_the_envs_period(dt, substeps):
     np.testing.assert_allclose(f.ocp.dt, dt)
     assert f.ocp.steps == substeps and f.ocp.N == 10 and f.warm_start == "reference"
     # action filter: a first interval of one period (a node on the next sample), then
-    # the smallest multiple of the period >= 10 ms, the plant's own step
+    # the smallest multiple of the period >= 10 ms, one ERK4 step each (a uniform grid
+    # of the period itself keeps the plant's own step)
     a = NMPCSafetyFilter(env, codegen=False)
     k = max(1, round(0.01 / dt))
     np.testing.assert_allclose(a.ocp.dt[0], dt)
     np.testing.assert_allclose(a.ocp.dt[1:], k * dt)
-    assert a.ocp.steps == k * substeps and a.warm_start == "auto"
+    assert a.ocp.steps == (1 if k > 1 else substeps) and a.warm_start == "auto"
+    assert a.core.proposal_reference == "first" and f.core.proposal_reference == "held"
     # the OCP's ERK4 map is the env's step map
     x = env.unwrapped.model.down_down + 0.1
     env.reset(options={"state": x})
@@ -423,10 +431,13 @@ def test_core_runs_outside_gymnasium_and_matches_the_wrapper():
 
     settings = preset_for(model).filter_settings("action", 0.002)  # the wrapper's defaults
     warm = settings.pop("warm_start")
+    reference = settings.pop("proposal_reference")
     ocp = filter_ocp(model, 0.002, dt=settings.pop("dt"), **settings)
     np.testing.assert_array_equal(ocp.ubx, wrapped.ocp.ubx)
     assert ocp.steps == wrapped.ocp.steps and np.array_equal(ocp.dt, wrapped.ocp.dt)
-    core = SafetyFilter(model, ocp, period=0.002, warm_start=warm, codegen=False)
+    core = SafetyFilter(
+        model, ocp, period=0.002, warm_start=warm, codegen=False, proposal_reference=reference
+    )
     sim = model.simulator(0.002)
     for k in range(100):
         a = [0.5 * np.sin(0.05 * k)]
@@ -537,7 +548,9 @@ def test_stage_parameters_move_a_soft_constraint_every_step():
         assert t.shape == (env_filter.ocp.N + 1,) and t[0] == 0.0
         return np.full((t.size, 1), 1.0 if env.unwrapped.time < 0.4 else 3.0)
 
-    f = env_filter = NMPCSafetyFilter(env, codegen=False, stage_params=ceiling, **lim)
+    # compiled: the interior point is the C kernel's (the pure-Python path's dense QP
+    # needs thousands of active-set iterations on the 59-interval L1 problem)
+    f = env_filter = NMPCSafetyFilter(env, codegen=True, stage_params=ceiling, **lim)
     f.reset(seed=0)
     peak = {False: 0.0, True: 0.0}
     for _ in range(400):
@@ -653,9 +666,10 @@ def test_exact_l1_action_filter_stays_on_the_riccati_paths():
 
 
 def test_terminal_speed_set_keeps_a_harsh_bang_bang_inside_the_limits():
-    """The optional soft terminal set |dq_N| <= 0.25 dq_max (Pendubot preset): the
-    bench scenario's worst episode (bang-bang 1e3 N m held 50 steps, seed 84: 4.0 rad/s
-    beyond dq2's limit with the default action filter) stays within 0.05 rad/s."""
+    """The optional soft terminal set |dq_N| <= 0.25 dq_max (Pendubot preset) on top of
+    the default action filter: the bench scenario's worst episode of the previous
+    default (bang-bang 1e3 N m held 50 steps, seed 84: 4.0 rad/s beyond dq2's limit
+    with the held proposal as reference and 0.3 s look-ahead) stays within 0.05 rad/s."""
     raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=None)
     env = NMPCSafetyFilter(raw, terminal_speed=0.25)
     assert env.ocp.nh_e == 2 and np.allclose(env.ocp.uh_e, 0.25 * np.asarray(raw.unwrapped.dq_max))
@@ -703,3 +717,85 @@ def test_auto_warm_start_checks_each_stage_with_its_own_parameters():
     dropping[N // 2 :] = 0.2  # later stages: the ceiling is below the rollout
     core._last_p, core._stage_p = dropping[0], dropping
     assert not core._reference_feasible()
+
+
+def _bang_bang_excess(env, seed: int, period: int, steps: int = 1000) -> float:
+    """Max velocity excess [rad/s] under bang-bang 1e3 N m proposals re-drawn every
+    ``period`` steps (the ``bench filter`` scenario), with the plant's applied input
+    checked inside the actuator bounds on every step."""
+    dq_max = np.asarray(env.unwrapped.dq_max)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    sign, excess = 1.0, 0.0
+    for k in range(steps):
+        if k % period == 0:
+            sign = float(rng.choice([-1.0, 1.0]))
+        *_, info = env.step(np.array([1e3 * sign]))
+        assert not info["action_saturated"] and not info["safety_filter"]["fallback"]
+        assert abs(info["applied_action"][0]) <= U_MAX
+        excess = max(excess, float(np.max(np.abs(info["state"][2:]) - dq_max)))
+    return excess
+
+
+@pytest.mark.parametrize("seed", [25, 28, 84])
+def test_default_action_filter_keeps_the_limits_under_a_harsh_bang_bang(seed):
+    """Issue 10, item 1: full torque re-drawn every 50 steps (the ``bench filter``
+    scenario's three worst episodes at 569d376: 2.0, 3.0 and 4.0 rad/s beyond a limit,
+    the held proposal as the reference over a 0.3 s look-ahead) stays within 0.05 rad/s
+    with the default filter (0.6 s, the proposal as the first input's reference)."""
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=None)
+    env = NMPCSafetyFilter(raw)
+    assert env.core.proposal_reference == "first"
+    assert _bang_bang_excess(env, seed, 50) <= 0.05
+
+
+def test_the_longer_look_ahead_alone_does_not_hold_the_limits():
+    """Seed 11 of the same scenario: the default 0.6 s look-ahead with the held proposal
+    as the reference of every input breaks the dq2 limit by 1.4 rad/s (a local minimum
+    that accepts the violation); with the first-input reference it stays inside."""
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, max_episode_steps=None)
+    held = NMPCSafetyFilter(raw, proposal_reference="held")
+    assert _bang_bang_excess(held, 11, 50, steps=400) > 0.5
+    assert _bang_bang_excess(NMPCSafetyFilter(raw), 11, 50, steps=400) <= 0.05
+
+
+def test_first_input_reference_tracks_the_shifted_plan_beyond_the_first_input():
+    """``proposal_reference="first"``: when the proposal's held rollout breaks a limit, the
+    input reference is the proposal on stage 0 and the solver's shifted plan beyond (the
+    plan the last step left); a feasible proposal is tracked over the whole horizon."""
+    from nmpc_gym.safety import SafetyFilter
+
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    f = NMPCSafetyFilter(raw, codegen=False)
+    core: SafetyFilter = f.core
+    f.reset(seed=0)
+    f.step([0.0])
+    plan_u = f.solver.U.copy()  # the shifted plan the next step starts from
+    f.step([0.4])  # 0.4 N m held for 0.6 s breaks the limits: infeasible rollout
+    yref = core._yref  # what the step handed to solver.set_reference
+    assert yref[0, 4] == pytest.approx(0.4)
+    np.testing.assert_allclose(yref[1:, 4], plan_u[1:, 0], atol=1e-12)
+    assert not np.allclose(yref[1:, 4], 0.4)
+    # a tiny proposal: its rollout is feasible, the whole horizon tracks it
+    f.reset(seed=0)
+    f.step([1e-3])
+    np.testing.assert_allclose(core._yref[:, 4], 1e-3)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"proposal_reference": "plan"}, "proposal_reference"),
+        ({"proposal_reference": "first", "warm_start": "reference"}, "warm_start"),
+    ],
+)
+def test_bad_proposal_reference_raises(kwargs, match):
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    with pytest.raises(ValueError, match=match):
+        NMPCSafetyFilter(raw, codegen=False, **kwargs)
+
+
+def test_reference_warm_start_without_explicit_choice_holds_the_proposal():
+    raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1)
+    f = NMPCSafetyFilter(raw, codegen=False, warm_start="reference")
+    assert f.core.proposal_reference == "held"

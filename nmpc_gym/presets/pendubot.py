@@ -37,18 +37,20 @@ RHO = 40.0
 #: OCP (4.1): number of shooting intervals.
 N_HORIZON = 10
 #: Shortest shooting interval [s] of the action filter's default OCP and their number:
-#: a 300 ms look-ahead (measured: 100 ms let one of 40 bang-bang episodes break the dq2
-#: limit by 13 rad/s -- the state had left the viable set before the horizon saw it).
+#: a ~0.6 s look-ahead, each of these intervals one ERK4 step (velocity error vs the
+#: plant's five 2 ms steps <= 5e-5 rad/s over the operating range, measured).
+#: Measured (``nmpc-gym bench filter``, bang-bang 1e3 N m held 50 steps, 100 episodes,
+#: the proposal as first-input reference): 0.3 s (30 intervals) let 11 of 100 episodes
+#: break a limit by up to 2.9 rad/s -- the state had left the viable set before the
+#: horizon saw it (checked with a 1.5 s IPOPT viability problem); 0.1 s, 13 rad/s.
 ACTION_INTERVAL = 0.01
-ACTION_N = 30
+ACTION_N = 59
 #: Penalty of the optional soft terminal set ``|dq_N| <= c dq_max`` (``terminal_speed=c``
 #: of :meth:`PendubotPreset.ocp`, e.g. ``NMPCSafetyFilter(env, terminal_speed=0.25)``)
 #: relative to the path limits' (0.01 was too weak to matter, 1.0 made the filter trade
-#: path violations for it). Off by default, measured (``bench filter`` scenarios, action
-#: filter): bang-bang 1e3 N m / 50 steps over 100 episodes, max velocity excess 4.0 rad/s
-#: in 6 episodes without it, 0.10 rad/s in 1 with ``c = 0.25`` (``c = 0.5``: 2.8 rad/s);
-#: but with it a benign proposal no longer passes unchanged whenever the arm moves
-#: faster than ``c dq_max`` at the end of the look-ahead (the free swing under gravity).
+#: path violations for it). Off by default: with a benign proposal it modifies the input
+#: whenever the arm moves faster than ``c dq_max`` at the end of the look-ahead (the free
+#: swing under gravity); the default filter keeps the limits without it.
 TERMINAL_WEIGHT = 0.1
 ACTION_LOOKAHEAD = ACTION_N * ACTION_INTERVAL
 
@@ -137,10 +139,13 @@ def pendubot_switch(
 #: Filter settings of ``nmpc_gym/PendubotFiltered-v0``: one RTI per 20 ms env step,
 #: 10 shooting intervals of 20 ms (a 200 ms look-ahead), ERK4 with 4 sub-steps (5 ms,
 #: as accurate as the plant's 2 ms steps for this motion), a stiff L2 slack penalty and
-#: the plain RTI (the filter the shipped ``pendubot-ddpg-filtered`` was trained through;
-#: not the action filter's damped iterations for slow loops).
+#: the plain RTI and the proposal held over the horizon as the reference (the filter the
+#: shipped ``pendubot-ddpg-filtered`` was trained through; not the action filter's damped
+#: iterations for slow loops nor its first-input reference, which needs its 0.6 s
+#: look-ahead: with 60 ms it lets the velocities through).
 FILTERED = {
     "N": 10, "steps": 4, "slack": "l2", "rho": 1e4, "warm_start": "shift", "solver_options": {},
+    "proposal_reference": "held",
 }  # fmt: skip
 
 #: Filter settings of ``nmpc_gym/PendubotFilteredShort-v0``: those of :data:`FILTERED`
@@ -197,29 +202,41 @@ class PendubotPreset(Preset):
     def filter_settings(self, mode: str, period: float) -> dict[str, Any]:
         """Reference mode: OCP (4.1) as in the thesis. Action mode (any proposal): the same
         weights with a look-ahead of about :data:`ACTION_LOOKAHEAD` on a non-uniform grid —
-        the first interval is the loop's period, the other ``ACTION_N - 1`` the smallest
-        multiple of the period >= :data:`ACTION_INTERVAL` — each integrated with the
-        plant's step, the exact L1 penalty ``rho = 1e4`` and the ``"auto"`` warm start.
+        the first interval is the loop's period (integrated with the plant's own step),
+        the other ``ACTION_N - 1`` the smallest multiple of the period >=
+        :data:`ACTION_INTERVAL` (one ERK4 step each) — the exact L1 penalty
+        ``rho = 1e4``, the ``"auto"`` warm start and the proposal as the reference of the
+        *first* input only (``proposal_reference="first"``): when the proposal held over
+        the look-ahead would break a limit, the continuation tracks the filter's own
+        shifted plan.
 
-        Why (``nmpc-gym bench filter``): a 20 ms look-ahead cannot see the momentum of a
-        bang-bang proposal coming (recursive feasibility needs ~0.3 s), and with 10 ms
-        intervals only, the velocity limit holds at the nodes but not at the next sample
-        the loop measures (2 ms later: 0.07 rad/s beyond the limit); a first interval of
-        one period puts a node on exactly that sample (0.013 rad/s worst case).
+        Why (``nmpc-gym bench filter``, bang-bang 1e3 N m re-drawn every 50 steps, 100
+        episodes): with the held proposal as the reference of every input, each new
+        proposal pulls the whole continuation towards a held full-torque input, one
+        Gauss-Newton step from the previous plan predicts it badly (its rollout on the
+        model broke the velocity limit by up to 12 rad/s while the linearised plan kept
+        it) and the iterate settled in local minima that accept a violation while a plan
+        that keeps every limit existed (IPOPT from other starts found it): 6 episodes
+        broke a limit, by up to 4.0 rad/s. With the proposal on the first input only: 0,
+        worst excess 0.04 rad/s. The longer look-ahead is needed with it (0.3 s: 11
+        episodes); with 10 ms intervals and a first interval of one period, a node sits
+        on the next sample the loop measures.
         """
         if mode != "action":
             return {}
         k = max(1, math.ceil(ACTION_INTERVAL / period - 1e-9))
-        dt: float | np.ndarray = k * period
-        if k > 1:
-            dt = np.r_[period, np.full(ACTION_N - 1, k * period)]
         settings: dict[str, Any] = {
             "N": ACTION_N,
-            "dt": dt,
             "slack": "l1",
             "rho": 1e4,
             "warm_start": "auto",
+            "proposal_reference": "first",
         }
+        if k > 1:
+            settings["dt"] = np.r_[period, np.full(ACTION_N - 1, k * period)]
+            settings["steps"] = 1
+        else:
+            settings["dt"] = float(period)
         if period > ACTION_INTERVAL * (1 + 1e-9):
             # a slow loop (the env's default 20 ms): each interval is one held input over
             # many of the arm's time constants and the plain RTI linearisation diverged

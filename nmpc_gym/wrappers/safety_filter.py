@@ -48,8 +48,9 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
     and warm start come from the robot's preset for the mode
     (:meth:`nmpc_gym.presets.Preset.filter_settings`): a reference policy gets the
     thesis OCP (Pendubot: (4.1), N = 10 x env period, L2 rho = 40), the action filter a
-    configuration that holds the limits against any proposal (Pendubot: 30 x 10 ms,
-    exact L1 rho = 1e4; quadrotors: the flight envelope of
+    configuration that holds the limits against any proposal (Pendubot: a 0.6 s
+    look-ahead of 2 ms + 58 x 10 ms, exact L1 rho = 1e4, the proposal as the first
+    input's reference; quadrotors: the flight envelope of
     :class:`~nmpc_gym.presets._quadrotor.FlightLimits`). Explicit options win. A QP
     failure never crashes the loop: the solver falls back to the shifted previous
     solution and ``info`` says so.
@@ -75,6 +76,9 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
             this step (``node_times`` relative to now, s), e.g. obstacle positions
             predicted over the horizon; ``None``: the OCP's own ``p``.
         tol: tolerance below which ``|applied - proposed|`` counts as unchanged.
+        proposal_reference: ``"held"`` or ``"first"``
+            (:class:`~nmpc_gym.safety.SafetyFilter`); default: the robot preset's choice
+            (Pendubot action filter: ``"first"``; otherwise ``"held"``).
         **ocp_options: options of the preset's OCP (``N``, ``rho``, ``slack``, ``W``, ...).
 
     Over an env made with ``normalize_actions=True`` the wrapper speaks the env's units:
@@ -97,7 +101,7 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         >>> raw = gym.make("nmpc_gym/Pendubot-v0", dt=0.002, substeps=1, u_max=0.3)
         >>> env = NMPCSafetyFilter(raw, codegen=False)
         >>> env.ocp.N, float(env.ocp.dt[0]), float(env.ocp.dt[1]), float(env.ocp.ubu[0])
-        (30, 0.002, 0.01, 0.3)
+        (59, 0.002, 0.01, 0.3)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.3 N m actuator
         >>> round(float(info["applied_action"][0]), 12)    # what the plant received
@@ -120,13 +124,15 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         state_fn: Callable[[gym.Env], np.ndarray] | None = None,
         stage_params: Callable[[gym.Env, np.ndarray], Any] | None = None,
         tol: float = 1e-6,
+        proposal_reference: str | None = None,
         **ocp_options: Any,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, policy=policy if isinstance(policy, str | None) else repr(policy),
             ocp=None if ocp is None else repr(ocp), dt=dt, steps=steps, warm_start=warm_start,
             qp_solver=qp_solver, qp_options=qp_options, codegen=codegen,
-            solver_options=solver_options, tol=tol, **ocp_options,
+            solver_options=solver_options, tol=tol, proposal_reference=proposal_reference,
+            **ocp_options,
         )  # fmt: skip
         gym.Wrapper.__init__(self, env)
         base = env.unwrapped
@@ -158,17 +164,23 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
             warm_start = settings.pop("warm_start", "reference")
         settings.pop("warm_start", None)
         preset_solver = settings.pop("solver_options", {})
+        preset_reference = settings.pop("proposal_reference", "held")
+        if proposal_reference is None:
+            # "first" tracks the carried-over plan: not with a per-step restart
+            proposal_reference = preset_reference if warm_start != "reference" else "held"
         if solver_options is None:
             solver_options = preset_solver
         if ocp is None:
             if dt is None and steps is None:
                 dt = settings.pop("dt", None)
+                steps = settings.pop("steps", None)
                 n = ocp_options.get("N")
                 if np.ndim(dt) and isinstance(n, int | np.integer) and 1 <= n != len(dt):
                     # a preset's non-uniform grid for another N: keep its first interval,
                     # repeat its last
                     dt = np.r_[dt[:1], np.full(int(n) - 1, dt[-1])]
             settings.pop("dt", None)
+            settings.pop("steps", None)
             # the input bounds the plant accepts: the model's, within the env's declared
             # (float32) action space, so an applied bound is never "saturated" by the env
             space = env.action_space if not normalized else base.physical_action_space
@@ -188,7 +200,7 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         self.core = SafetyFilter(
             model, ocp, period=base.dt, policy=policy, warm_start=warm_start,
             qp_solver=qp_solver, qp_options=qp_options, codegen=codegen, tol=tol,
-            solver_options=solver_options,
+            solver_options=solver_options, proposal_reference=proposal_reference,
         )  # fmt: skip
         self.state_fn = state_fn
         self.stage_params = stage_params
