@@ -104,8 +104,9 @@ class NMPCSafetyFilter(Rebuildable, gym.Wrapper, gym.utils.RecordConstructorArgs
         (59, 0.002, 0.01, 0.3)
         >>> obs, info = env.reset(seed=0)
         >>> obs, r, term, trunc, info = env.step([1.0])   # beyond the 0.3 N m actuator
-        >>> round(float(info["applied_action"][0]), 12)    # what the plant received
-        0.3
+        >>> u = float(info["applied_action"][0])           # what the plant received:
+        >>> 0.0 < u < 0.3   # held for 0.6 s, even 0.3 N m would break a velocity limit
+        True
     """
 
     def __init__(
