@@ -275,7 +275,10 @@ class SafetyFilter(Rebuildable):
 
     @property
     def reference(self) -> tuple[np.ndarray, np.ndarray]:
-        """The last reference ``(X (N+1, nx), U (N, nu))`` the NMPC tracked (copies)."""
+        """The last reference ``(X (N+1, nx), U (N, nu))`` (copies): the rollout of the
+        proposal held (action filter) or of the policy. With ``proposal_reference="first"``
+        and a rollout that breaks a constraint, the NMPC tracked the proposal on the first
+        input and its shifted plan beyond instead."""
         return self._X.copy(), self._U.copy()
 
     def reset(self) -> None:
